@@ -1,0 +1,52 @@
+"""OBJ, OFF and STL through trimesh, order-preserving.
+
+trimesh needs ``process=False, maintain_order=True``: ``process=False`` alone still drops
+unreferenced vertices. STL stores a triangle soup with no shared vertices, so after reading
+exact duplicate coordinates are merged in order of first appearance; face order is the file's.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..mesh import Mesh
+from .atomic import atomic_path
+from .ply import _checked_mesh
+
+__all__ = ["read_trimesh_format", "write_trimesh_format", "merge_soup"]
+
+
+def merge_soup(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge bit-identical vertices, numbering them in order of first appearance."""
+    uniq, first, inv = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return uniq[order], rank[inv.reshape(-1)][faces]
+
+
+def read_trimesh_format(path: Path) -> Mesh:
+    """Read OBJ, OFF or STL (ASCII or binary) with vertex and face order kept."""
+    import trimesh
+
+    ext = path.suffix.lower().lstrip(".")
+    try:
+        tm = trimesh.load(str(path), file_type=ext, process=False, maintain_order=True, force="mesh")
+        v = np.asarray(tm.vertices, dtype=np.float64)
+        f = np.asarray(tm.faces, dtype=np.int64).reshape(-1, 3)
+    except Exception as e:  # trimesh raises many types on malformed files
+        raise InputError(f"{path}: not a readable {ext.upper()} mesh ({type(e).__name__}: {e})") from None
+    if ext == "stl" and len(f):
+        v, f = merge_soup(v, f)
+    return _checked_mesh(path, v, f)
+
+
+def write_trimesh_format(path: str | Path, mesh: Mesh) -> Path:
+    """Write OBJ, OFF or binary STL (format from the suffix), atomically."""
+    ext = Path(path).suffix.lower().lstrip(".")
+    with atomic_path(path) as tmp:
+        mesh.to_trimesh().export(str(tmp), file_type=ext)
+    return Path(path)
