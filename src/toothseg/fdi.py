@@ -94,18 +94,18 @@ def fdi_from(jaw: Jaw, left: np.ndarray, ttype: np.ndarray) -> np.ndarray:
 def _build_palette() -> np.ndarray:
     """(256, 3) uint8: one fixed colour per FDI number; gingiva pink, unknown grey.
 
-    Each tooth type has its own hue, quadrants differ in lightness, so neighbours always differ
-    and the same tooth type is recognisable across jaws.
+    Each tooth type has its own hue and each quadrant its own lightness (jaws differ in
+    saturation), so all 32 teeth differ and the same tooth type is recognisable across jaws.
     """
     import colorsys
 
     pal = np.full((256, 3), 128, dtype=np.uint8)
     pal[GINGIVA] = (230, 160, 160)
     hues = [0.58, 0.12, 0.33, 0.80, 0.02, 0.47, 0.70, 0.20]  # tooth types 1..8
-    light = {1: 0.45, 2: 0.65, 3: 0.65, 4: 0.45}
+    light = {1: 0.42, 2: 0.64, 3: 0.50, 4: 0.72}
     for q in range(1, 5):
         for t in range(1, 9):
-            r, g, b = colorsys.hls_to_rgb(hues[t - 1], light[q], 0.75)
+            r, g, b = colorsys.hls_to_rgb(hues[t - 1], light[q], 0.75 if q <= 2 else 0.6)
             pal[10 * q + t] = (round(r * 255), round(g * 255), round(b * 255))
     pal.setflags(write=False)
     return pal
