@@ -24,6 +24,16 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", type=Path, default=Path("demo_out"))
     d.set_defaults(func=_cmd_demo)
 
+    # --- evaluate -------------------------------------------------------------
+    e = sub.add_parser(
+        "evaluate",
+        help="compare a predicted labelling with ground truth on the same mesh (accuracy, IoU, DCD, TSA/TLA/TIR)",
+    )
+    e.add_argument("pred", type=Path, help="predicted labels: PLY with face 'label', or OBJ + Teeth3DS JSON")
+    e.add_argument("gt", type=Path, help="ground-truth labels on the same mesh (same formats)")
+    e.add_argument("--json", action="store_true", help="print JSON (nan/inf as null) instead of tables")
+    e.set_defaults(func=_cmd_evaluate)
+
     return p
 
 
@@ -32,6 +42,21 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     for path in run_demo(args.out):
         print(path)
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from .metrics import evaluate_files, report_tables, to_json
+
+    result = evaluate_files(args.pred, args.gt)
+    if args.json:
+        print(to_json(result))
+    else:
+        from rich.console import Console
+
+        console = Console()
+        for table in report_tables(result):
+            console.print(table)
     return 0
 
 
