@@ -138,10 +138,11 @@ def test_dcd_of_an_oblique_boundary_within_one_cell() -> None:
     s = m.face_centroids @ n
     gt = np.where(s < 3, 11, 0)
     pred = np.where(s < 3 + d, 11, 0)
-    # staircase cuts: the nearest midpoint of the other cut is within one cell of the true offset
+    # staircase cuts: each midpoint is within half a cell of its line, and the errors average out;
+    # tolerance a quarter cell (measured: 0.0007 mm off)
     r = cut_discrepancy(m, pred, gt)
-    assert abs(r["dcd_pred_to_gt"] - d) < h
-    assert abs(r["dcd_gt_to_pred"] - d) < h
+    assert abs(r["dcd_pred_to_gt"] - d) < h / 4
+    assert abs(r["dcd_gt_to_pred"] - d) < h / 4
 
 
 def test_dcd_is_weighted_by_edge_length() -> None:
