@@ -302,3 +302,24 @@ def test_real_scan_against_itself_and_a_dropped_tooth(shared_data: Path) -> None
     assert r["tir"] == 1.0  # the challenge TIR ignores the missed tooth ...
     assert r["tir_all_gt"] < 1.0  # ... the corrected one does not
     assert r["dcd_pred_to_gt"] == 0.0 < r["dcd_gt_to_pred"]
+
+
+def test_synthetic_arch_with_swapped_and_missing_teeth() -> None:
+    synth = pytest.importorskip("toothseg.synth")
+    arch = synth.make_arch("lower", n_faces=5000, seed=1)
+    m, gt = arch.mesh, arch.labels
+    teeth = np.unique(gt[gt > 0])
+    assert {31, 41, 37} <= set(teeth.tolist())
+    pred = gt.copy()
+    pred[gt == 31], pred[gt == 41], pred[gt == 37] = 41, 31, 0  # two numbers swapped, one tooth missed
+    a, n = m.face_areas, len(teeth)
+    r = evaluate(m, pred, gt)
+    assert r["accuracy"] == pytest.approx(1 - a[np.isin(gt, [31, 41, 37])].sum() / a.sum())
+    assert r["teeth_gingiva_accuracy"] == pytest.approx(1 - a[gt == 37].sum() / a.sum())
+    assert r["identification_rate"] == pytest.approx((n - 3) / n)
+    assert r["mean_iou"] == pytest.approx((n - 3) / n)
+    assert r["dcd_pred_to_gt"] == 0.0 < r["dcd_gt_to_pred"]  # the predicted cut is part of the true one
+    # challenge: 13 matched pairs, the two swapped ones wrong; corrected TIR counts the missed tooth
+    assert r["tir"] == pytest.approx((n - 3) / (n - 1))
+    assert r["tir_all_gt"] == pytest.approx((n - 3) / n)
+    assert r["tsa_instance_f1"] == pytest.approx((n - 1) / n)
