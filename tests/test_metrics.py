@@ -323,3 +323,15 @@ def test_synthetic_arch_with_swapped_and_missing_teeth() -> None:
     assert r["tir"] == pytest.approx((n - 3) / (n - 1))
     assert r["tir_all_gt"] == pytest.approx((n - 3) / n)
     assert r["tsa_instance_f1"] == pytest.approx((n - 1) / n)
+
+
+def test_cli_evaluate_obj_with_teeth3ds_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from toothseg.io import write_mesh
+
+    m = _grid(np.arange(5.0), np.arange(5.0))
+    gt = np.where(m.face_centroids[:, 0] < 2, 11, 0)
+    write_mesh(tmp_path / "pred.obj", m, gt, jaw="upper")  # OBJ + pred.json beside it
+    write_ply(tmp_path / "gt.ply", m, gt)
+    assert main(["evaluate", str(tmp_path / "pred.obj"), str(tmp_path / "gt.ply"), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["accuracy"] == 1.0 and r["dcd_mean"] == 0.0
