@@ -24,6 +24,24 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", type=Path, default=Path("demo_out"))
     d.set_defaults(func=_cmd_demo)
 
+    # --- synth ----------------------------------------------------------------
+    y = sub.add_parser("synth", help="write a procedural dental arch with exact face labels (PLY)")
+    y.add_argument("out", type=Path, help="output PLY (face property 'label' = FDI, 0 = gingiva)")
+    y.add_argument("--jaw", choices=("upper", "lower"), default="upper")
+    y.add_argument("--faces", type=int, default=20000, help="target face count (5k-500k typical)")
+    y.add_argument("--seed", type=int, default=0)
+    y.add_argument("--missing", default="", help="comma-separated FDI numbers of absent teeth, e.g. 16,25")
+    y.add_argument("--base", action="store_true", help="plaster cast: closed with a flat base (else open scan border)")
+    y.add_argument("--third-molars", action="store_true", help="add the third molars")
+    y.add_argument("--eruption", type=float, default=1.0, help="visible fraction of the third molars' crowns (0-1]")
+    y.add_argument("--crowding", type=float, default=0.0, help="0-1: rotated, displaced, overlapping teeth")
+    y.add_argument("--contact", type=float, default=0.0, help="0-1: how tightly neighbouring crowns touch")
+    y.add_argument("--noise", type=float, default=0.0, help="scan noise sd along z, mm")
+    y.add_argument("--bubbles", type=int, default=0, help="number of air-bubble beads")
+    y.add_argument("--attachments", type=int, default=0, help="number of teeth with a bonded attachment")
+    y.add_argument("--png", type=Path, default=None, help="also write an occlusal picture here")
+    y.set_defaults(func=_cmd_synth)
+
     # --- evaluate -------------------------------------------------------------
     e = sub.add_parser(
         "evaluate",
@@ -42,6 +60,27 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     for path in run_demo(args.out):
         print(path)
+    return 0
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from .io import write_ply
+    from .synth import make_arch
+
+    try:
+        missing = tuple(int(m) for m in args.missing.split(",") if m.strip())
+    except ValueError:
+        raise InputError(f"--missing must be comma-separated FDI numbers, not {args.missing!r}") from None
+    arch = make_arch(
+        jaw=args.jaw, n_faces=args.faces, seed=args.seed, missing=missing, third_molars=args.third_molars,
+        base=args.base, crowding=args.crowding, noise=args.noise, bubbles=args.bubbles,
+        attachments=args.attachments, contact=args.contact, third_molar_eruption=args.eruption,
+    )
+    print(write_ply(args.out, arch.mesh, arch.labels))
+    if args.png is not None:
+        from .render import render_occlusal
+
+        print(render_occlusal(arch.mesh, arch.labels, args.png, f"synthetic {args.jaw} arch, seed {args.seed}"))
     return 0
 
 
