@@ -1,0 +1,58 @@
+"""Raw network accuracy (before any label optimisation), area-weighted (Eq. 12), per scan and
+per source: the CNN rows of Table 4 and the variant comparison of Table 3.
+
+Per scan: ``teeth`` = TGCNN accuracy (tooth vs gingiva) over all faces; ``type`` = TTCNN
+accuracy (tooth type 1–8) over the ground-truth tooth faces; ``fdi`` = 17-label accuracy over all
+faces, where the hierarchy's left/right comes from the sign of canonical ``x`` (the geometric split
+of Sec. 4.3.1 in its crudest form) and a one-level variant gives its own.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..fdi import fdi_from, tooth_type
+from ..orient import left_sign
+from .predict import NetBundle, teeth_type_probabilities
+from .tasks import TASKS
+from .train import FaceSet, area_accuracy
+
+__all__ = ["evaluate_sets", "summarize"]
+
+METRICS = ("teeth", "type", "fdi")
+
+
+def evaluate_sets(bundle: NetBundle, sets: Sequence[FaceSet]) -> list[dict]:
+    """One dict per scan: name, source, n_faces, the three accuracies and the network seconds."""
+    rows = []
+    for s in sets:
+        t0 = time.perf_counter()
+        probs = bundle.probabilities(s.feats, normalized=True)
+        seconds = time.perf_counter() - t0
+        p_teeth, p_type = teeth_type_probabilities(probs)
+        lab = s.labels
+        tooth = lab > 0
+        if "fdi17" in probs:
+            fdi = TASKS["fdi17"].to_fdi(probs["fdi17"].argmax(1), s.jaw)
+        else:
+            left = s.x * left_sign(s.jaw) > 0
+            fdi = fdi_from(s.jaw, left, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
+        rows.append({
+            "name": s.name, "source": s.source, "n_faces": int(len(lab)), "seconds": seconds,
+            "teeth": area_accuracy(p_teeth.argmax(1), tooth.astype(np.int64), s.areas),
+            "type": area_accuracy(p_type.argmax(1)[tooth] + 1, tooth_type(lab[tooth]), s.areas[tooth]),
+            "fdi": area_accuracy(fdi, lab, s.areas),
+        })
+    return rows
+
+
+def summarize(rows: Sequence[dict]) -> dict[str, dict[str, float]]:
+    """Mean of the per-scan accuracies by source and over all scans ("all"), with scan counts."""
+    out = {}
+    for src in sorted({r["source"] for r in rows}) + ["all"]:
+        sel = [r for r in rows if src == "all" or r["source"] == src]
+        out[src] = {"scans": len(sel)} | {m: float(np.nanmean([r[m] for r in sel])) for m in METRICS}
+    return out

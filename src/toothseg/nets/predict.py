@@ -1,0 +1,113 @@
+"""Trained networks as one object: saving, loading (the bundled model by default) and the
+per-face probabilities handed to label optimisation (Sec. 4.4).
+
+A model directory holds ``meta.json`` (variant, feature version, tasks, training command and
+results), ``normalizer.npz`` (feature normalisation fitted on the training split) and one
+``TASK.pt`` state dict per network. The bundled model lives in ``toothseg/models/default/``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib.resources import files
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..errors import InputError
+from ..features import FEATURE_VERSION, N_FEATURES, FeatureNormalizer, compute_features
+from ..mesh import Mesh
+from .models import build_net, class_probabilities
+
+__all__ = ["NetBundle", "default_model_dir", "save_model", "load_model", "teeth_type_probabilities", "predict_proba"]
+
+
+@dataclass
+class NetBundle:
+    """Networks of one variant (task name → network, see :mod:`.tasks`), the feature normaliser
+    they were trained with, and the metadata of ``meta.json``."""
+
+    variant: str
+    nets: dict[str, nn.Module]
+    normalizer: FeatureNormalizer
+    meta: dict = field(default_factory=dict)
+
+    def probabilities(self, feats: np.ndarray, normalized: bool = False) -> dict[str, np.ndarray]:
+        """Softmax output of every network for features (F, 600) → task → (F, n_classes)."""
+        x = feats if normalized else self.normalizer.transform(np.asarray(feats, dtype=np.float32))
+        return {task: class_probabilities(net, x) for task, net in self.nets.items()}
+
+
+def default_model_dir() -> Path:
+    """Where the bundled model is installed (package data ``toothseg/models/default``)."""
+    return Path(str(files("toothseg"))) / "models" / "default"
+
+
+def save_model(bundle: NetBundle, directory: str | Path) -> Path:
+    """Write ``bundle`` to ``directory`` (created); returns the directory."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    tasks = {}
+    for task, net in bundle.nets.items():
+        torch.save(net.state_dict(), d / f"{task}.pt")
+        mask = net.input_mask.numpy()
+        off = np.flatnonzero(mask == 0)
+        ignore = [int(off[0]), int(off[-1]) + 1] if len(off) else None
+        arch = "cnn" if type(net).__name__ == "TableOneCNN" else "mlp"
+        tasks[task] = {"arch": arch, "n_classes": net.n_classes, "ignore": ignore, "file": f"{task}.pt"}
+    bundle.normalizer.save(d / "normalizer.npz")
+    meta = dict(bundle.meta) | {"variant": bundle.variant, "feature_version": FEATURE_VERSION, "tasks": tasks}
+    (d / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    bundle.meta = meta
+    return d
+
+
+def load_model(path: str | Path | None = None) -> NetBundle:
+    """The networks saved in ``path`` (default: the bundled model).
+
+    Raises :class:`~toothseg.errors.InputError` when the directory holds no model or when the
+    model was trained on another feature version than the one this toothseg computes.
+    """
+    d = Path(path) if path is not None else default_model_dir()
+    meta_file = d / "meta.json"
+    if not meta_file.is_file():
+        raise InputError(f"no trained model in {d} (meta.json missing); train one with `toothseg train`")
+    meta = json.loads(meta_file.read_text())
+    if meta.get("feature_version") != FEATURE_VERSION:
+        raise InputError(
+            f"model in {d} was trained on feature version {meta.get('feature_version')!r}, but this toothseg "
+            f"computes feature version {FEATURE_VERSION!r}; retrain it with `toothseg train` on the current features"
+        )
+    nets = {}
+    for task, spec in meta["tasks"].items():
+        ignore = tuple(spec["ignore"]) if spec["ignore"] else None
+        net = build_net(spec["arch"], spec["n_classes"], ignore)
+        net.load_state_dict(torch.load(d / spec["file"], weights_only=True))
+        nets[task] = net.eval()
+    return NetBundle(meta["variant"], nets, FeatureNormalizer.load(d / "normalizer.npz"), meta)
+
+
+def teeth_type_probabilities(probs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``(p_teeth (F, 2), p_type (F, 8))`` from the outputs of any variant: the two networks of
+    the hierarchy directly; a one-level 17-class network through its gingiva probability and its
+    tooth probabilities summed over left and right (renormalised over the teeth)."""
+    if "teeth" in probs and "type" in probs:
+        return probs["teeth"], probs["type"]
+    p = probs["fdi17"]
+    p_teeth = np.stack([p[:, 0], 1.0 - p[:, 0]], axis=1)
+    t = p[:, 1:9] + p[:, 9:17]
+    return p_teeth, t / np.maximum(t.sum(axis=1, keepdims=True), 1e-12)
+
+
+def predict_proba(model: NetBundle, mesh: Mesh, feats: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-face probabilities of both networks for ``mesh`` in the canonical frame (Sec. 4.1):
+    ``p_teeth`` (F, 2) = (gingiva, tooth) of TGCNN and ``p_type`` (F, 8) = tooth types 1–8 of
+    TTCNN (left and right merged; meaningful on tooth faces). ``feats`` are the raw
+    (unnormalised) 600-vectors of the faces when already computed."""
+    f = compute_features(mesh) if feats is None else np.asarray(feats)
+    if f.shape != (mesh.n_faces, N_FEATURES):
+        raise InputError(f"features of shape {f.shape} for a mesh of {mesh.n_faces} faces")
+    return teeth_type_probabilities(model.probabilities(f))

@@ -1,0 +1,172 @@
+"""The training recipe behind ``toothseg train``: the shared scans' manifest splits, cached
+features, one normaliser, and the networks of one variant (the hierarchy of Sec. 4.3.1 or a
+Table 3 alternative), written as a model directory (:mod:`.predict`) with its validation results.
+
+Variants (Table 3), all on the same features and scans:
+
+- ``two-level``: TGCNN (teeth/gingiva) + TTCNN (8 tooth types, tooth faces only), Table 1 CNN,
+  class-balanced face sampling per scan. The bundled model.
+- ``guo``: Guo et al. [5] as Xu et al. compare it: one CNN for 17 labels, plain cross-entropy,
+  uniform face sampling, without the COORD block (their features are the first 593 dimensions).
+  Its network is the Table 1 CNN, which Xu et al. base on [5]'s.
+- ``guo-coord``: the same with the COORD block ("[5] + COORD").
+- ``wlf``: one-level 17-label CNN with COORD and a class-weighted loss (inverse class frequency).
+- ``nn``: the hierarchy with MLPs on the 600-vector instead of CNNs.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..data import SharedDataset
+from ..features import FeatureCache, FeatureNormalizer, fit_normalizer
+from ..orient import canonical_frame
+from .augment import FeatureAugmenter, coord_columns
+from .evaluate import evaluate_sets, summarize
+from .predict import NetBundle, save_model
+from .train import FaceSet, Trainer
+
+__all__ = ["Variant", "VARIANTS", "default_cache_dir", "load_sets", "train_variant"]
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of Table 3: architecture, tasks, sampling and loss."""
+
+    name: str
+    arch: str
+    tasks: tuple[str, ...]
+    balanced: bool
+    class_weighted: bool
+    use_coord: bool
+
+
+VARIANTS: dict[str, Variant] = {v.name: v for v in (
+    Variant("two-level", "cnn", ("teeth", "type"), balanced=True, class_weighted=False, use_coord=True),
+    Variant("guo", "cnn", ("fdi17",), balanced=False, class_weighted=False, use_coord=False),
+    Variant("guo-coord", "cnn", ("fdi17",), balanced=False, class_weighted=False, use_coord=True),
+    Variant("wlf", "cnn", ("fdi17",), balanced=False, class_weighted=True, use_coord=True),
+    Variant("nn", "mlp", ("teeth", "type"), balanced=True, class_weighted=False, use_coord=True),
+)}
+
+#: default epochs per task (early stopping may end sooner) and faces drawn per scan and epoch
+EPOCHS = {"teeth": 5, "type": 6, "fdi17": 6}
+FACES_PER_SCAN = 2000
+#: faces per scan used to fit the normaliser
+NORMALIZER_FACES = 4000
+
+
+def default_cache_dir() -> Path:
+    """``$TOOTHSEG_FEATURE_CACHE``, else ``~/.cache/toothseg/features``."""
+    env = os.environ.get("TOOTHSEG_FEATURE_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "toothseg" / "features"
+
+
+def _canonical_items(root: Path, split: str):
+    for item in SharedDataset(root, split=split):
+        yield item, canonical_frame(item.mesh).apply(item.mesh)
+
+
+def load_sets(
+    root: str | Path, split: str, cache: FeatureCache, normalizer: FeatureNormalizer, progress: bool = True
+) -> list[FaceSet]:
+    """The scans of one manifest split as :class:`FaceSet` (features normalised, float16)."""
+    from rich.progress import track
+
+    items = list(SharedDataset(root, split=split).entries)
+    sets = []
+    for item, mesh in track(_canonical_items(Path(root), split), total=len(items),
+                            description=f"features ({split})", disable=not progress, transient=True):
+        f = normalizer.transform(np.asarray(cache.get_or_compute(mesh), dtype=np.float32)).astype(np.float16)
+        sets.append(FaceSet(item.name, item.source, item.jaw, f, np.asarray(item.labels, dtype=np.int64),
+                            mesh.face_areas.copy(), mesh.face_centroids[:, 0].astype(np.float32)))
+    return sets
+
+
+def _fit_normalizer(root: Path, cache: FeatureCache, seed: int) -> FeatureNormalizer:
+    rng = np.random.default_rng([seed, 104729])
+    parts = []
+    for _, mesh in _canonical_items(root, "train"):
+        f = np.asarray(cache.get_or_compute(mesh), dtype=np.float32)
+        parts.append(f[rng.choice(len(f), size=min(NORMALIZER_FACES, len(f)), replace=False)])
+    return fit_normalizer(parts)
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, timeout=10)
+    except OSError:
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def train_variant(
+    data: str | Path,
+    out: str | Path,
+    variant: str = "two-level",
+    cache_dir: str | Path | None = None,
+    epochs: int | None = None,
+    faces_per_scan: int = FACES_PER_SCAN,
+    resume: bool = False,
+    seed: int = 0,
+    log: Callable[[str], None] = print,
+    progress: bool = True,
+    command: str | None = None,
+) -> NetBundle:
+    """Train ``variant`` on the manifest's train split of ``data``, select on its val split,
+    write the model directory ``out`` (with checkpoints, resumable) and return the model.
+    ``epochs`` overrides the per-task defaults (:data:`EPOCHS`); ``command`` (the command line
+    that ran this) goes into ``meta.json``."""
+    v = VARIANTS[variant]
+    root, out = Path(data), Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = FeatureCache(cache_dir if cache_dir is not None else default_cache_dir())
+    t_start = time.perf_counter()
+
+    norm_file = out / "normalizer.npz"
+    if resume and norm_file.is_file():
+        normalizer = FeatureNormalizer.load(norm_file)
+    else:
+        normalizer = _fit_normalizer(root, cache, seed)
+        normalizer.save(norm_file)
+    train, val = (load_sets(root, s, cache, normalizer, progress) for s in ("train", "val"))
+    log(f"{variant}: {len(train)} train scans, {len(val)} val scans, features loaded in "
+        f"{time.perf_counter() - t_start:.0f}s")
+
+    coords = coord_columns()
+    augment = FeatureAugmenter(normalizer)
+    nets, training = {}, {}
+    for task in v.tasks:
+        trainer = Trainer(
+            task=task, arch=v.arch, epochs=epochs or EPOCHS[task], faces_per_scan=faces_per_scan,
+            balanced=v.balanced, class_weighted=v.class_weighted, ignore=None if v.use_coord else coords,
+            augment=augment, seed=seed, checkpoint=out / f"checkpoint_{task}.pt", resume=resume,
+            log=log, progress=progress,
+        ).fit(train, val)
+        nets[task] = trainer.net_
+        training[task] = {"best_epoch": trainer.best_epoch_, "val_sample_area_acc": trainer.best_val_,
+                          "train_seconds": trainer.train_seconds_, "history": trainer.history_}
+
+    bundle = NetBundle(variant, nets, normalizer)
+    rows = evaluate_sets(bundle, val)
+    bundle.meta = {
+        "training_command": command,
+        "git_commit": _git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
+        "train_scans": len(train), "val_scans": len(val), "faces_per_scan": faces_per_scan,
+        "training": training, "total_seconds": time.perf_counter() - t_start,
+        "val": summarize(rows),
+        "val_network_seconds_per_scan": float(np.mean([r["seconds"] for r in rows])),
+    }
+    save_model(bundle, out)
+    for src, m in bundle.meta["val"].items():
+        log(f"val {src:12s} ({m['scans']} scans): teeth {m['teeth']:.4f}  type {m['type']:.4f}  fdi {m['fdi']:.4f}")
+    return bundle
