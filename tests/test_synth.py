@@ -83,10 +83,10 @@ def test_missing_teeth_and_third_molars():
     assert got == set(jaw_labels("lower")) - {48}
     # the options leave the rest of the arch where it was
     ref = make_arch(jaw, n_faces=8000, seed=6)
-    for t in (12, 21, 27):
-        ca = a.mesh.face_centroids[a.labels == t].mean(0)
-        cr = ref.mesh.face_centroids[ref.labels == t].mean(0)
-        assert np.linalg.norm(ca - cr) < 0.5
+    for t in (13, 22, 27):  # teeth whose neighbours are all there
+        ca, cr = (np.average(x.mesh.face_centroids[x.labels == t], axis=0, weights=x.mesh.face_areas[x.labels == t])
+                  for x in (a, ref))
+        assert np.linalg.norm(ca - cr) < 0.3
 
 
 def test_canonical_frame(arch):

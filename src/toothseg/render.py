@@ -27,7 +27,7 @@ def render_occlusal(mesh: Mesh, face_labels: np.ndarray, path: str | Path, title
     order = np.argsort(mesh.face_centroids[:, 2], kind="stable")
     shade = 0.35 + 0.65 * np.clip(mesh.face_normals @ _LIGHT, 0.0, 1.0)
     rgb = colors(labels).astype(np.float64) / 255.0 * shade[:, None]
-    fig = Figure(figsize=(7.0, 6.0), dpi=150)
+    fig = Figure(figsize=(7.0, 6.0), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.add_axes((0.02, 0.02, 0.96, 0.9 if title else 0.96))
     tri = mesh.triangles[order][:, :, :2]

@@ -11,6 +11,7 @@ ring to ring and closed by a fan. Every triangle is counter-clockwise in xy, so 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +19,10 @@ import numpy as np
 from .arch import ArchCurve
 from .gingiva import Gingiva
 
-__all__ = ["Domain", "GridShape", "PalateGeometry", "palate_geometry", "grid_shape", "build_domain",
+HeightFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # z at arch coordinates (s, v)
+_MAX_SLOPE = 8.0  # steeper slopes do not attract more vertices
+
+__all__ = ["HeightFn", "Domain", "GridShape", "PalateGeometry", "palate_geometry", "grid_shape", "build_domain",
            "loop_param", "zip_loops", "signed_area"]
 
 
@@ -139,12 +143,66 @@ def grid_shape(gum: Gingiva, h: float, palate: PalateGeometry | None) -> GridSha
     return GridShape(ns, nv, n_back, rings)
 
 
-def build_domain(curve: ArchCurve, gum: Gingiva, shape: GridShape, palate: PalateGeometry | None) -> Domain:
-    """Triangulate the domain of ``shape``: the band, and the palate when ``palate`` is given."""
+def _smooth_rows(d: np.ndarray) -> np.ndarray:
+    """[1 2 1]/4 along the last axis (ends kept)."""
+    out = d.copy()
+    out[..., 1:-1] = 0.25 * d[..., :-2] + 0.5 * d[..., 1:-1] + 0.25 * d[..., 2:]
+    return out
+
+
+def _equidistribute(x: np.ndarray, density: np.ndarray, n: int) -> np.ndarray:
+    """(R, n) positions splitting each row of samples ``x`` (R, M) into ``n - 1`` intervals of equal
+    mass, ``density`` (R, M - 1) being the mass per unit length of each sample interval."""
+    mass = np.concatenate([np.zeros((len(x), 1)), np.cumsum(density * np.diff(x, axis=1), axis=1)], axis=1)
+    mass /= mass[:, -1:]
+    off = 2.0 * np.arange(len(x))[:, None]  # keeps all rows in one increasing sequence
+    target = np.linspace(0.0, 1.0, n)[None, :] + off
+    return np.interp(target.ravel(), (mass + off).ravel(), x.ravel()).reshape(len(x), n)
+
+
+def _arc_density(x: np.ndarray, z: np.ndarray, axis: int) -> np.ndarray:
+    """1 + capped squared slope of ``z`` over ``x`` along ``axis`` (squared arc-length density)."""
+    g = np.diff(z, axis=axis) / np.diff(x, axis=axis)
+    return 1.0 + np.minimum(g * g, _MAX_SLOPE**2)
+
+
+def _band_lines(gum: Gingiva, shape: GridShape, height: HeightFn | None) -> tuple[np.ndarray, np.ndarray]:
+    """Arc lengths of the ``ns`` columns and the (ns, nv) ``v`` of each row on them.
+
+    With a height function, columns and (per column) rows are spread so that each grid interval
+    covers about the same length of surface: steep crown walls get as many vertices as their true
+    size asks for, as on a scan meshed in 3D.
+    """
     ns, nv = shape.ns, shape.nv
+    frac = np.linspace(0.0, 1.0, nv)
     s = np.linspace(-gum.s_end, gum.s_end, ns)
+    if height is not None:
+        s0 = np.linspace(-gum.s_end, gum.s_end, 2 * ns - 1)
+        f0 = np.linspace(0.0, 1.0, max(8, nv // 3))
+        v0 = gum.v_in(s0)[:, None] + (gum.v_out(s0) - gum.v_in(s0))[:, None] * f0
+        s0g = np.broadcast_to(s0[:, None], v0.shape)
+        z0 = height(s0g.ravel(), v0.ravel()).reshape(v0.shape)
+        dens = np.sqrt(_arc_density(s0g, z0, axis=0).mean(axis=1))
+        s = _equidistribute(s0[None], _smooth_rows(dens[None]), ns)[0]
     vin, vout = gum.v_in(s), gum.v_out(s)
-    vv = vin[:, None] + (vout - vin)[:, None] * np.linspace(0.0, 1.0, nv)
+    if height is None:
+        return s, vin[:, None] + (vout - vin)[:, None] * frac
+    fine = np.linspace(0.0, 1.0, 2 * nv - 1)
+    vf = vin[:, None] + (vout - vin)[:, None] * fine
+    sf = np.broadcast_to(s[:, None], vf.shape)
+    zf = height(sf.ravel(), vf.ravel()).reshape(vf.shape)
+    dens = np.sqrt(_arc_density(vf, zf, axis=1))
+    dens = _smooth_rows(_smooth_rows(dens).T).T  # smooth along the arch too: rows do not zig-zag
+    return s, _equidistribute(vf, dens, nv)
+
+
+def build_domain(
+    curve: ArchCurve, gum: Gingiva, shape: GridShape, palate: PalateGeometry | None, height: HeightFn | None = None
+) -> Domain:
+    """Triangulate the domain of ``shape``: the band, and the palate when ``palate`` is given;
+    ``height`` (the surface's z at arch coordinates) adapts the band's spacing to the surface."""
+    ns, nv = shape.ns, shape.nv
+    s, vv = _band_lines(gum, shape, height)
     ss = np.broadcast_to(s[:, None], vv.shape)
     xy = curve.offset(ss.ravel(), vv.ravel())
     idx = np.arange(ns * nv).reshape(ns, nv)

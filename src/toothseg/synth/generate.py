@@ -110,7 +110,8 @@ def make_arch(
     for _ in range(6):
         h *= np.sqrt(total(h) / n_faces)
     shape = grid_shape(gum, h, palate)
-    dom = build_domain(curve, gum, shape, palate)
+    dom = build_domain(curve, gum, shape, palate,
+                       height=lambda s, v: evaluate(curve.offset(s, v), s, v, gum, teeth)[0])
     z, vlabel = evaluate(dom.xy, dom.s, dom.v, gum, teeth)
     f = dom.faces
     # a face takes the label of its highest corner: the label border runs along the foot of the

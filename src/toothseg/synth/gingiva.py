@@ -67,7 +67,7 @@ class Gingiva:
         z = np.interp(s, self.knots, self.margin)
         ps, ph, pw = self.papillae.T
         pap = (ph * np.exp(-(((s[:, None] - ps) / pw) ** 2))).sum(1) if len(ps) else 0.0
-        z = z + pap * np.exp(-((v / (0.5 * dep)) ** 2))
+        z = z + pap * np.exp(-((v / (0.55 * dep)) ** 6))  # across the tooth row, not beyond
         rs, rh, rw = self.roots.T
         root = (rh * np.exp(-(((s[:, None] - rs) / rw) ** 2))).sum(1) if len(rs) else 0.0
         out = (v - 0.42 * dep) / _BUCCAL[1]
@@ -83,7 +83,7 @@ def make_gingiva(jaw: Jaw, plans: list[ToothPlan], rng: np.random.Generator) -> 
     """The gingiva around the planned teeth (missing ones leave an edentulous ridge)."""
     plans = sorted(plans, key=lambda p: p.s)
     knots = np.array([p.s for p in plans])
-    margin = np.array([p.tip - p.height - (0.0 if p.present else 1.0) for p in plans])
+    margin = np.array([p.margin - (0.0 if p.present else 1.0) for p in plans])
     depth = np.array([p.depth for p in plans])
     pap = []
     for p, q in zip(plans[:-1], plans[1:]):

@@ -86,6 +86,7 @@ class ToothPlan:
     depth: float  # buccolingual, mm
     height: float  # clinical crown height, mm
     tip: float  # z of the crown's highest point
+    margin: float  # z of the gingival margin on its buccal side (a partly erupted crown sits lower)
     rotation: float  # radians about z
     shift: float  # buccal displacement of the centre, mm
     present: bool
@@ -164,10 +165,11 @@ def plan_teeth(
             r = np.radians(np.clip(crowding * 14.0 * (1.0 if t <= 5 else 0.5) * rot[side, i], -35.0, 35.0))
             sh = crowding * (0.9 if anterior else 0.4) * shift[side, i]
             tip = _TIP[jaw][t] + tip_jitter[side, i] + crowding * 0.5 * extrude[side, i]
+            margin = tip - h
             if t == 8:
                 tip -= (1.0 - eruption) * h
             fdi = int(fdi_from(jaw, np.array(left), np.array(t)))
-            plans.append(ToothPlan(fdi, pos if left else -pos, w, d, h, tip, r, sh, fdi not in missing))
+            plans.append(ToothPlan(fdi, pos if left else -pos, w, d, h, tip, margin, r, sh, fdi not in missing))
             pos += 0.5 * w
     return plans
 
@@ -197,10 +199,10 @@ def _segment_distance(a: np.ndarray, b: np.ndarray, g: _Groove) -> np.ndarray:
 def _occlusal(jaw: Jaw, kind: int, a: np.ndarray, b: np.ndarray, scale: float) -> np.ndarray:
     """Occlusal morphology in mm below the crown's top (<= about 0), per tooth type."""
     if kind <= 2:  # incisal edge slightly labial, sloping lingual surface with a shallow fossa
-        wedge = np.where(b > 0.3, 0.25, 0.45) * (b - 0.3) ** 2
-        return -scale * wedge - 1.2 * a**4 - 0.5 * np.exp(-((b + 0.35) / 0.3) ** 2 - (a / 0.6) ** 2)
+        wedge = np.where(b > 0.3, 0.4, 0.7) * (b - 0.3) ** 2
+        return -scale * wedge - 1.5 * a**6 - 0.6 * np.exp(-((b + 0.3) / 0.3) ** 2 - (a / 0.6) ** 2)
     if kind == 3:  # one pointed cusp slightly mesial, cusp ridges falling to the corners
-        return -2.8 * ((a + 0.05) ** 2 + 0.8 * (b - 0.12) ** 2) ** 0.65
+        return -4.0 * ((a + 0.05) ** 2 + 0.8 * (b - 0.12) ** 2) ** 0.6
     fossa, cusps = _CUSPS[jaw][kind]
     f = np.full(a.shape, -fossa)
     for ca, cb, ch, sa, sb in cusps:
