@@ -31,6 +31,7 @@ __all__ = [
     "dihedral_weights",
     "split_probability",
     "energy",
+    "min_cut",
     "binary_cut",
     "alpha_expansion",
     "LabelOptimizer",
@@ -97,7 +98,7 @@ def energy(labels: np.ndarray, unary: np.ndarray, edges: np.ndarray, weights: np
     return float(u + weights[cut].sum())
 
 
-def _min_cut(cost1: np.ndarray, edges: np.ndarray, caps: np.ndarray, rev_caps: np.ndarray) -> np.ndarray:
+def min_cut(cost1: np.ndarray, edges: np.ndarray, caps: np.ndarray, rev_caps: np.ndarray) -> np.ndarray:
     """(N,) bool x minimising ``sum_i cost1_i x_i + sum_e caps_e [x_i=0, x_j=1] + rev_caps_e [x_i=1, x_j=0]``.
 
     ``cost1`` is the cost of x_i = 1 relative to x_i = 0; x = True is max-flow's sink side.
@@ -116,7 +117,7 @@ def binary_cut(unary: np.ndarray, edges: np.ndarray, weights: np.ndarray) -> np.
     """Exact minimiser (labels 0/1) of the two-label Potts energy, by one min-cut."""
     u = np.asarray(unary, dtype=np.float64)
     w = np.asarray(weights, dtype=np.float64)
-    return _min_cut(u[:, 1] - u[:, 0], edges, w, w).astype(np.int64)
+    return min_cut(u[:, 1] - u[:, 0], edges, w, w).astype(np.int64)
 
 
 def _expansion_move(unary: np.ndarray, edges: np.ndarray, w: np.ndarray, labels: np.ndarray, alpha: int) -> np.ndarray:
@@ -146,7 +147,7 @@ def _expansion_move(unary: np.ndarray, edges: np.ndarray, w: np.ndarray, labels:
     lin -= np.bincount(pos[j[fj & ~fi]], weights=w[fj & ~fi], minlength=len(idx))
     pair = np.stack([pos[i[both]], pos[j[both]]], axis=1)
     cap = 2.0 * w[both] - e00[both]
-    x = _min_cut(cost1 + lin, pair, cap, np.zeros_like(cap))
+    x = min_cut(cost1 + lin, pair, cap, np.zeros_like(cap))
     out = labels.copy()
     out[idx[x]] = alpha
     return out

@@ -1,0 +1,141 @@
+"""FDI numbering from tooth types: left/right, gaps, sticky teeth (Eq. 13-15)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toothseg.fdi import mirror, tooth_type
+from toothseg.mesh import Mesh
+from toothseg.simnet import simulate_probabilities
+from toothseg.synth import make_arch
+from toothseg.teeth import (
+    DEFAULT_BREADTH,
+    breadth_axis,
+    breadth_statistics,
+    fdi_probabilities,
+    match_types,
+    number_teeth,
+    split_sticky,
+    tooth_instances,
+)
+
+
+def _type_probs(mesh: Mesh, labels: np.ndarray, seed: int, noise: float = 1.0) -> np.ndarray:
+    """(F, 8) simulated inter-teeth network output: true type plus smooth noise (gingiva: uniform)."""
+    t = np.maximum(tooth_type(labels), 1)
+    p = simulate_probabilities(mesh, t, np.arange(1, 9), margin=3.0, noise=noise, seed=seed)
+    p[labels == 0] = 1.0 / 8
+    return p
+
+
+def _best_iou(labels: np.ndarray, gt: np.ndarray, fdi: int) -> float:
+    g = gt == fdi
+    return max(np.sum(g & (labels == k)) / np.sum(g | (labels == k)) for k in np.unique(labels[g]))
+
+
+def test_match_types_leaves_gaps():
+    probs = np.full((5, 8), 0.01)
+    for k, t in enumerate([1, 2, 3, 5, 6]):  # tooth 4 missing
+        probs[k, t - 1] = 0.9
+    probs[3, 3] = 0.5  # the second premolar looks a bit like a first premolar
+    types, score = match_types(np.log(probs))
+    assert types.tolist() == [1, 2, 3, 5, 6]
+    assert score == pytest.approx(np.log(0.9) * 5)
+    # two pieces of one tooth share its type; more teeth than types never fails
+    assert match_types(np.log(probs[[0, 0, 1]]))[0].tolist() == [1, 1, 2]
+    assert len(match_types(np.zeros((10, 8)))[0]) == 10
+
+
+@pytest.mark.parametrize("missing", [(), (14,), (12, 25, 26)])
+def test_numbering_with_missing_teeth(missing):
+    a = make_arch("upper", n_faces=12000, seed=5, missing=missing)
+    m, g = a.mesh, a.labels
+    fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=1), "upper")
+    assert set(np.unique(fdi)) == set(np.unique(g))
+    for t in np.unique(g[g > 0]):
+        assert _best_iou(fdi, g, t) > 0.9
+    assert np.mean(fdi == g) > 0.98
+
+
+def test_left_right_follow_x():
+    """Mirroring the arch in x swaps every tooth to the other side (canonical frame: +x is the
+    patient's left on an upper jaw, toothseg.orient.left_sign)."""
+    a = make_arch("upper", n_faces=12000, seed=6)
+    m, g = a.mesh, a.labels
+    fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=2), "upper")
+    assert np.mean(fdi == g) > 0.99
+    assert np.all(m.face_centroids[(fdi // 10) == 2, 0] > -2.0)
+    flipped = Mesh(m.vertices * np.array([-1.0, 1.0, 1.0]), m.faces[:, ::-1])
+    fdi_f = number_teeth(flipped, tooth_type(g), _type_probs(flipped, g, seed=2), "upper")
+    assert np.mean(fdi_f == mirror(g)) > 0.99
+
+
+def test_midline_off_centre():
+    """x = 0 a few mm off the midline: the type probabilities still put it between 11 and 21."""
+    a = make_arch("upper", n_faces=12000, seed=7)
+    shifted = Mesh(a.mesh.vertices + np.array([3.0, 0.0, 0.0]), a.mesh.faces)
+    g = a.labels
+    fdi = number_teeth(shifted, tooth_type(g), _type_probs(shifted, g, seed=3), "upper")
+    assert np.mean(fdi == g) > 0.98
+
+
+@pytest.mark.parametrize("jaw,pair", [("upper", (11, 21)), ("upper", (16, 17)), ("lower", (45, 46))])
+def test_sticky_teeth_are_split(jaw, pair):
+    a = make_arch(jaw, n_faces=16000, seed=8, contact=1.0)
+    m, g = a.mesh, a.labels
+    types = tooth_type(g).copy()
+    types[g == pair[1]] = tooth_type(pair[0])
+    inst = tooth_instances(m, types)
+    merged = inst[g == pair[0]][0]
+    assert np.all(inst[g == pair[1]] == merged), "the two teeth must touch for this test"
+    inst_types = np.zeros(inst.max() + 1, dtype=np.int64)
+    inst_types[1:] = [np.bincount(types[inst == i]).argmax() for i in range(1, inst.max() + 1)]
+    out = split_sticky(m, inst, inst_types, jaw)
+    for fdi in pair:
+        assert _best_iou(out, g, fdi) > 0.8
+    # every other tooth is left whole
+    for fdi in set(np.unique(g[g > 0])) - set(pair):
+        assert _best_iou(out, g, fdi) > 0.99
+
+
+def test_central_incisors_numbered_after_split():
+    a = make_arch("upper", n_faces=16000, seed=9, contact=1.0)
+    m, g = a.mesh, a.labels
+    inst = tooth_instances(m, tooth_type(g))
+    assert inst[g == 11][0] == inst[g == 21][0]  # same type and touching: one region
+    fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=4), "upper")
+    assert _best_iou(fdi, g, 11) > 0.8 and _best_iou(fdi, g, 21) > 0.8
+
+
+def test_breadth_statistics_near_defaults():
+    scans = [(a.mesh, a.labels) for a in (make_arch(j, n_faces=8000, seed=s) for j in ("upper", "lower") for s in (0, 1))]
+    stats = breadth_statistics(scans)
+    for jaw in ("upper", "lower"):
+        ratio = stats[jaw][1:8] / DEFAULT_BREADTH[jaw][1:8]
+        assert np.all((ratio > 0.75) & (ratio < 1.33)), (jaw, ratio)
+    c, d, length = breadth_axis(scans[0][0], np.flatnonzero(scans[0][1] == 16))
+    assert d[2] == 0.0 and np.linalg.norm(d) == pytest.approx(1.0) and 8.0 < length < 14.0
+
+
+def test_fdi_probabilities():
+    a = make_arch("upper", n_faces=8000, seed=10)
+    m, g = a.mesh, a.labels
+    tooth_p = np.where(g > 0, 0.95, 0.05)
+    classes, p = fdi_probabilities(m, g, tooth_p, _type_probs(m, g, seed=5, noise=0.3), "upper")
+    assert classes[0] == 0 and set(classes) == set(np.unique(g))
+    assert np.allclose(p.sum(axis=1), 1.0)
+    assert np.mean(classes[p.argmax(axis=1)] == g) > 0.97
+
+
+def test_numbering_on_shared_scans(shared_data):
+    from toothseg.io import read_scan
+    from toothseg.orient import canonical_frame
+
+    for name in ("ios3d/091_lower.ply", "ios3d/089_upper.ply"):
+        s = read_scan(shared_data / name)
+        m = canonical_frame(s.mesh).apply(s.mesh)
+        g = s.face_labels
+        fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=6), s.jaw)
+        assert set(np.unique(fdi)) == set(np.unique(g))
+        assert np.mean(fdi == g) > 0.98
