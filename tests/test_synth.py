@@ -158,3 +158,11 @@ def test_cli_and_render(tmp_path):
     p = render_occlusal(ref.mesh, ref.labels, tmp_path / "b.png", title="t")
     assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert set(tooth_type(np.unique(scan.face_labels)).tolist()) == set(range(0, 8))
+
+
+def test_full_resolution_scan():
+    a = make_arch("upper", n_faces=250000, seed=10, third_molars=True)
+    assert abs(a.mesh.n_faces - 250000) <= 25000
+    assert a.mesh.edge_face_count.max() <= 2
+    assert (a.mesh.face_normals[:, 2] > 0).all()
+    assert set(np.unique(a.labels).tolist()) == {0} | set(jaw_labels("upper"))
