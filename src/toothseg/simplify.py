@@ -1,0 +1,156 @@
+"""Boundary-aware simplification (Section 4.1) and back-projection of labels (Section 4.5).
+
+Simplification is pymeshlab's quadric edge collapse [71] with the collapse cost multiplied by a
+weight per region (0 gingiva / 1 teeth / 2 boundary band, from :mod:`toothseg.regions`): the
+paper's 1, 20 and 500. pymeshlab takes the weight as per-vertex quality, rescales it to [0, 1]
+and multiplies the cost by ``1 + 99·q²``, so raw weights are distorted and nothing above 100 can
+be expressed. We pass ``q = sqrt((w − 1) / 99)`` with ``w`` capped at 100, which makes the cost
+factor exactly ``w`` (1, 20, 100). Keeping the band out of the collapse instead (decimating only
+the selected gingiva and teeth faces) keeps it dense but cannot reach the target: on a 250k-face
+arch the band alone holds about 26k faces, more than the 16k default (measured in docs/RESULTS.md,
+"Front-end"). A vertex takes the largest weight of its faces. ``mode="uniform"`` is the plain
+collapse (the Table 4 ablation).
+
+The target is a face count: ``target_faces`` (default :data:`DEFAULT_TARGET_FACES`, the
+resolution of the scans the bundled model is trained on) or ``ratio`` × the input's faces. A mesh
+already at or below the target is returned unchanged.
+
+Back-projection (4.5) gives every face of one mesh the values of its nearest faces on another,
+by face centroids (scipy cKDTree): labels by (distance-weighted) vote, probabilities by a
+distance-weighted mean. The two meshes must be in the same coordinates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .mesh import Mesh
+
+__all__ = ["DEFAULT_TARGET_FACES", "REGION_WEIGHTS", "Simplifier", "simplify", "backproject", "quality_from_weights"]
+
+DEFAULT_TARGET_FACES = 16_000
+"""Faces after simplification: the shared training scans have 10k–16k faces (Fig. 10's
+accuracy-vs-ratio experiment is where a better default would come from)."""
+
+REGION_WEIGHTS = (1.0, 20.0, 500.0)
+"""Collapse-cost weights of gingiva, teeth and boundary band (Section 4.1)."""
+
+_MAX_WEIGHT = 100.0  # 1 + 99·q² at q = 1: the most pymeshlab's quality weighting can express
+
+
+def quality_from_weights(weights: np.ndarray) -> np.ndarray:
+    """Per-vertex quality ``q`` for which pymeshlab's factor ``1 + 99·q²`` equals the weight
+    (weights clipped to [1, 100]; 100 maps to q = 1, so the [0, 1] rescaling leaves q as is
+    whenever some vertex has the top weight)."""
+    w = np.clip(np.asarray(weights, dtype=np.float64), 1.0, _MAX_WEIGHT)
+    return np.sqrt((w - 1.0) / (_MAX_WEIGHT - 1.0))
+
+
+class Simplifier:
+    """Quadric edge collapse, boundary-aware or uniform.
+
+    Parameters
+    ----------
+    mode : ``"boundary"`` (region-weighted, Section 4.1) or ``"uniform"``.
+    target_faces : faces to keep; ``None`` with ``ratio`` None means :data:`DEFAULT_TARGET_FACES`.
+    ratio : alternatively, the share of the input's faces to keep (the paper's 0.2).
+    weights : collapse-cost weights of region codes 0, 1, 2 (capped at 100, see module docstring).
+    preserve_border : keep the scan's open border in place.
+    """
+
+    def __init__(
+        self,
+        mode: str = "boundary",
+        target_faces: int | None = None,
+        ratio: float | None = None,
+        weights: tuple[float, float, float] = REGION_WEIGHTS,
+        preserve_border: bool = True,
+    ) -> None:
+        if mode not in ("boundary", "uniform"):
+            raise ValueError(f"mode must be 'boundary' or 'uniform', not {mode!r}")
+        if target_faces is not None and ratio is not None:
+            raise ValueError("give target_faces or ratio, not both")
+        if ratio is not None and not 0.0 < ratio <= 1.0:
+            raise ValueError("ratio must be in (0, 1]")
+        self.mode = mode
+        self.target_faces = target_faces
+        self.ratio = ratio
+        self.weights = weights
+        self.preserve_border = preserve_border
+
+    def target(self, n_faces: int) -> int:
+        """The face count a mesh of ``n_faces`` faces is simplified to."""
+        if self.ratio is not None:
+            return max(4, int(round(self.ratio * n_faces)))
+        return int(self.target_faces if self.target_faces is not None else DEFAULT_TARGET_FACES)
+
+    def vertex_weights(self, mesh: Mesh, codes: np.ndarray) -> np.ndarray:
+        """(V,) collapse weight of each vertex: the largest of its faces' region weights."""
+        w = np.asarray(self.weights, dtype=np.float64)[np.asarray(codes, dtype=np.int64)]
+        vw = np.ones(mesh.n_vertices)
+        np.maximum.at(vw, mesh.faces.ravel(), np.repeat(w, 3))
+        return vw
+
+    def simplify(self, mesh: Mesh, codes: np.ndarray | None = None) -> Mesh:
+        """The simplified mesh; ``codes`` (per-face regions 0/1/2) are needed in boundary mode."""
+        target = self.target(mesh.n_faces)
+        if mesh.n_faces <= target:
+            return mesh
+        import pymeshlab
+
+        weighted = self.mode == "boundary"
+        if weighted:
+            if codes is None or len(codes) != mesh.n_faces:
+                raise ValueError("boundary-aware simplification needs one region code per face")
+            q = quality_from_weights(self.vertex_weights(mesh, codes))
+            weighted = bool(np.ptp(q) > 0)
+            pm = pymeshlab.Mesh(vertex_matrix=mesh.vertices, face_matrix=mesh.faces, v_scalar_array=q)
+        else:
+            pm = pymeshlab.Mesh(vertex_matrix=mesh.vertices, face_matrix=mesh.faces)
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pm)
+        ms.meshing_decimation_quadric_edge_collapse(
+            targetfacenum=target,
+            qualityweight=weighted,
+            preserveboundary=self.preserve_border,
+            preservetopology=True,
+            optimalplacement=True,
+            autoclean=True,
+        )
+        out = ms.current_mesh()
+        return Mesh(out.vertex_matrix(), out.face_matrix())
+
+
+def simplify(mesh: Mesh, codes: np.ndarray | None = None, **params) -> Mesh:
+    """:class:`Simplifier` with defaults (or ``params``)."""
+    return Simplifier(**params).simplify(mesh, codes)
+
+
+def backproject(simplified_mesh: Mesh, original_mesh: Mesh, face_values: np.ndarray, k: int = 1) -> np.ndarray:
+    """Values of ``simplified_mesh``'s faces carried to every face of ``original_mesh`` (4.5).
+
+    Nearest neighbours on face centroids. ``face_values`` is (F_s,) or (F_s, C): integer values
+    (labels) take the vote of the ``k`` nearest faces weighted by inverse distance; float values
+    (class probabilities) their inverse-distance-weighted mean. With ``k=1`` both are the nearest
+    face's value. Works in either direction (e.g. to carry ground truth onto a simplified mesh).
+    """
+    vals = np.asarray(face_values)
+    if len(vals) != simplified_mesh.n_faces:
+        raise ValueError("one value per face of the simplified mesh is needed")
+    k = max(1, min(int(k), simplified_mesh.n_faces))
+    tree = cKDTree(simplified_mesh.face_centroids)
+    dist, idx = tree.query(original_mesh.face_centroids, k=k, workers=-1)
+    if k == 1:
+        return vals[idx]
+    w = 1.0 / np.maximum(dist, 1e-9)
+    w /= w.sum(axis=1, keepdims=True)
+    if np.issubdtype(vals.dtype, np.integer) or vals.dtype == bool:
+        if vals.ndim != 1:
+            raise ValueError("integer values must be one label per face")
+        classes, inv = np.unique(vals, return_inverse=True)
+        n, c = len(idx), len(classes)
+        cell = np.repeat(np.arange(n) * c, k) + inv[idx].ravel()
+        score = np.bincount(cell, weights=w.ravel(), minlength=n * c).reshape(n, c)
+        return classes[score.argmax(axis=1)]
+    return np.einsum("nk,nk...->n...", w, vals[idx])
