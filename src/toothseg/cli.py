@@ -52,7 +52,48 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print JSON (nan/inf as null) instead of tables")
     e.set_defaults(func=_cmd_evaluate)
 
+    # --- train ----------------------------------------------------------------
+    t = sub.add_parser("train", help="train TGCNN + TTCNN (or a Table 3 variant) on the shared scans' train split")
+    t.add_argument("--data", type=Path, required=True, help="shared data folder (manifest.csv with splits)")
+    t.add_argument("--out", type=Path, required=True, help="model directory to write (checkpoints, weights, meta.json)")
+    t.add_argument("--variant", default="two-level", help="two-level (default), guo, guo-coord, wlf or nn")
+    t.add_argument("--epochs", type=int, default=None, help="maximum epochs per network (default: per task)")
+    t.add_argument("--faces-per-scan", type=int, default=2000, help="faces drawn per training scan and epoch")
+    t.add_argument("--cache", type=Path, default=None,
+                   help="feature cache folder (default: $TOOTHSEG_FEATURE_CACHE, else ~/.cache/toothseg/features)")
+    t.add_argument("--resume", action="store_true", help="continue from the checkpoints in --out")
+    t.add_argument("--seed", type=int, default=0)
+    t.set_defaults(func=_cmd_train)
+
+    # --- features -------------------------------------------------------------
+    f = sub.add_parser("features", help="compute the 600 per-face features (Sec. 4.2) of meshes into a cache folder")
+    f.add_argument("inputs", nargs="+", type=Path, metavar="IN", help="mesh files (PLY, OBJ, STL, OFF)")
+    f.add_argument("--out", type=Path, required=True, help="cache folder: <mesh sha1>.npy per mesh, index.csv")
+    f.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    f.add_argument("--no-orient", action="store_true", help="inputs are already in the canonical frame")
+    f.add_argument("--normalizer", type=Path, default=None,
+                   help="also fit per-dimension mean/std on these inputs (give a training split) and save it (.npz)")
+    f.set_defaults(func=_cmd_features)
+
     return p
+
+
+def _cmd_features(args: argparse.Namespace) -> int:
+    from .features.batch import compute_files, fit_files
+
+    if args.workers < 1:
+        raise InputError("--workers must be at least 1")
+    results = compute_files(args.inputs, args.out, workers=args.workers, orient=not args.no_orient)
+    failed = [r for r in results if r.error is not None]
+    done = [r for r in results if r.error is None]
+    for r in failed:
+        print(f"toothseg: error: {r.error}", file=sys.stderr)
+    n_cached = sum(r.cached for r in done)
+    print(f"{len(done)} meshes ({n_cached} already cached) in {args.out}; "
+          f"{sum(r.seconds for r in done if not r.cached):.1f} s computing")
+    if args.normalizer is not None and done:
+        print(fit_files(done, args.out).save(args.normalizer))
+    return 2 if failed else 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -96,6 +137,28 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         console = Console()
         for table in report_tables(result):
             console.print(table)
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import shlex
+
+    from .nets.recipe import VARIANTS, train_variant
+
+    if args.variant not in VARIANTS:
+        raise InputError(f"unknown variant {args.variant!r}; expected one of: {', '.join(VARIANTS)}")
+    if not (args.data / "manifest.csv").is_file():
+        raise InputError(f"{args.data}: no manifest.csv (expected the shared data folder)")
+    opts = ["--data", str(args.data), "--out", str(args.out), "--variant", args.variant,
+            "--faces-per-scan", str(args.faces_per_scan), "--seed", str(args.seed)]
+    opts += ["--epochs", str(args.epochs)] if args.epochs is not None else []
+    opts += ["--cache", str(args.cache)] if args.cache is not None else []
+    command = "toothseg train " + shlex.join(opts)
+    train_variant(
+        args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
+        faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
+    )
+    print(args.out)
     return 0
 
 
