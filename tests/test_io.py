@@ -167,3 +167,13 @@ def test_invalid_labels_rejected(tmp_path: Path) -> None:
     write_ply(tmp_path / "l.ply", mesh, bad)
     with pytest.raises(InputError, match="not FDI"):
         read_scan(tmp_path / "l.ply")
+
+
+def test_outputs_have_ordinary_permissions(tmp_path: Path) -> None:
+    import os
+
+    mesh, labels = _mesh_with_unreferenced()
+    p = write_ply(tmp_path / "p.ply", mesh, labels)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert p.stat().st_mode & 0o777 == 0o666 & ~umask

@@ -7,7 +7,7 @@ import pytest
 
 from toothseg.cli import main
 from toothseg.errors import InputError
-from toothseg.fdi import is_left, jaw_labels, tooth_type
+from toothseg.fdi import is_left, jaw_labels, left_sign, tooth_type
 from toothseg.io import read_scan
 from toothseg.render import render_occlusal
 from toothseg.synth import make_arch
@@ -95,14 +95,14 @@ def test_canonical_frame(arch):
     teeth = np.unique(lab[lab > 0])
     cent = {int(t): c[lab == t].mean(0) for t in teeth}
     for t, p in cent.items():
-        assert (p[0] > 0) == bool(is_left(t)), f"tooth {t} on the wrong side"
+        assert (p[0] * left_sign(arch.jaw) > 0) == bool(is_left(t)), f"tooth {t} on the wrong side"
     incisor_y = min(p[1] for t, p in cent.items() if t % 10 == 1)
     assert all(p[1] < incisor_y for t, p in cent.items() if t % 10 >= 3), "incisors at +y"
     g = lab == 0
     assert abs(0.5 * (arch.mesh.vertices[:, 0].min() + arch.mesh.vertices[:, 0].max())) < 1e-9
     for t in teeth:  # crown tips above the gingiva
         assert c[lab == t, 2].max() > np.percentile(c[g, 2], 90)
-    width = cent[10 * (2 if arch.jaw == "upper" else 3) + 6][0] - cent[10 * (1 if arch.jaw == "upper" else 4) + 6][0]
+    width = abs(cent[10 * (2 if arch.jaw == "upper" else 3) + 6][0] - cent[10 * (1 if arch.jaw == "upper" else 4) + 6][0])
     assert 35.0 < width < 60.0, "first-molar width in mm"
 
 

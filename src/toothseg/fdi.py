@@ -11,7 +11,7 @@ from typing import Literal
 import numpy as np
 
 __all__ = [
-    "GINGIVA", "Jaw", "JAWS", "TOOTH_NAMES", "jaw_labels", "all_labels", "is_valid", "jaw_of",
+    "GINGIVA", "Jaw", "JAWS", "left_sign", "TOOTH_NAMES", "jaw_labels", "all_labels", "is_valid", "jaw_of",
     "quadrant", "tooth_type", "is_left", "mirror", "fdi_from", "palette", "colors",
 ]
 
@@ -23,6 +23,16 @@ TOOTH_NAMES = {
     5: "second premolar", 6: "first molar", 7: "second molar", 8: "third molar",
 }
 _QUADRANTS: dict[str, tuple[int, int]] = {"upper": (1, 2), "lower": (4, 3)}  # (right, left)
+
+
+def left_sign(jaw: Jaw) -> int:
+    """Sign of canonical ``x`` on the patient's left: +1 for an upper jaw, −1 for a lower jaw.
+
+    The canonical frame (z occlusal, y anterior, right-handed) is reached by a rotation, never a
+    reflection; superior × anterior = patient's left, so x points to the patient's left when z
+    (occlusal) is inferior, i.e. on an upper jaw, and to the patient's right on a lower jaw.
+    """
+    return 1 if jaw == "upper" else -1
 
 
 def jaw_labels(jaw: Jaw) -> list[int]:

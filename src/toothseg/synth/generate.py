@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from ..fdi import JAWS, Jaw, jaw_labels
+from ..fdi import JAWS, Jaw, jaw_labels, left_sign
 from ..mesh import Mesh
 from .arch import make_curve
 from .base import add_base, wall_faces
@@ -71,8 +71,9 @@ def make_arch(
     """A procedural dental arch with exact per-face FDI labels.
 
     Output frame (canonical): millimetres; z occlusal (gingiva toward the crown tips, for both
-    jaws); y anterior (incisors at +y); x the patient's left (teeth 2x/3x at x > 0); origin at the
-    centre of the mesh's xy bounding box, z = 0 at the mean gingival-margin height.
+    jaws); y anterior (incisors at +y); right-handed, so x is the patient's left on an upper jaw and
+    the patient's right on a lower jaw (:func:`toothseg.fdi.left_sign`); origin at the centre of the
+    mesh's xy bounding box, z = 0 at the mean gingival-margin height.
 
     Parameters
     ----------
@@ -129,6 +130,8 @@ def make_arch(
         rows = max(1, round((n_faces - len(f) - len(bottom.faces) - len(dom.loop) - n_bottom_loop) / (2 * len(dom.loop))))
         verts, faces = add_base(verts, faces, dom.loop, bottom, float(z.min()) - _BASE_BELOW, rows)
         label = np.concatenate([label, np.zeros(len(faces) - len(f), dtype=np.int64)])
+    if left_sign(jaw) < 0:  # built with the left at +x: mirror a lower jaw into its true handedness
+        verts, faces = verts * np.array([-1.0, 1.0, 1.0]), faces[:, ::-1]
     lo, hi = verts[:, :2].min(0), verts[:, :2].max(0)
     verts = verts - np.array([*(0.5 * (lo + hi)), gum.margin.mean()])
     params = dict(jaw=jaw, n_faces=n_faces, seed=seed, missing=tuple(sorted(miss)), third_molars=third_molars,
