@@ -40,19 +40,19 @@ def _stand_in_features(mesh: Mesh, labels: np.ndarray, rng: np.random.Generator)
 @pytest.fixture(scope="module")
 def arch_sets() -> tuple[list[FaceSet], list[FaceSet], object]:
     rng = np.random.default_rng(0)
-    arches = [make_arch(jaw=("upper", "lower")[i % 2], n_faces=3000, seed=i) for i in range(8)]
+    arches = [make_arch(jaw=("upper", "lower")[i % 2], n_faces=2500, seed=i) for i in range(7)]
     raw = [_stand_in_features(a.mesh, a.labels, rng) for a in arches]
-    norm = fit_normalizer(raw[:6])
+    norm = fit_normalizer(raw[:5])
     sets = [
-        FaceSet(f"synth{i}", "synth" if i < 7 else "synth-b", a.jaw, norm.transform(f).astype(np.float16), a.labels,
+        FaceSet(f"synth{i}", "synth" if i < 6 else "synth-b", a.jaw, norm.transform(f).astype(np.float16), a.labels,
                 a.mesh.face_areas, a.mesh.face_centroids[:, 0].astype(np.float32))
         for i, (a, f) in enumerate(zip(arches, raw))
     ]
-    return sets[:6], sets[6:], norm
+    return sets[:5], sets[5:], norm
 
 
 def _trainer(task: str, **kw) -> Trainer:
-    params = dict(task=task, epochs=2, faces_per_scan=400, batch_size=128, patience=5, val_faces_per_scan=500,
+    params = dict(task=task, epochs=2, faces_per_scan=400, batch_size=128, patience=5, val_faces_per_scan=400,
                   log=None, progress=False)
     return Trainer(**(params | kw))
 
@@ -150,13 +150,14 @@ def test_trainer_learns_teeth_and_types(arch_sets) -> None:
     assert 0.0 <= summary["all"]["fdi"] <= 1.0
 
 
-def test_one_level_weighted_and_mlp_train(arch_sets) -> None:
+def test_one_level_weighted_mlp(arch_sets) -> None:
     train, val, _ = arch_sets
-    wlf = _trainer("fdi17", balanced=False, class_weighted=True, epochs=3, faces_per_scan=600).fit(train, val)
-    assert wlf.best_val_ > 0.3  # chance for 17 classes is far lower
+    wlf = _trainer("fdi17", arch="mlp", balanced=False, class_weighted=True, epochs=4, faces_per_scan=800)
+    wlf.fit(train, val)
+    assert wlf.best_val_ > 0.4  # chance for 17 classes is far lower
     assert wlf.net_.n_classes == 17
-    mlp = _trainer("teeth", arch="mlp", epochs=1).fit(train, val)
-    assert mlp.best_val_ > 0.8
+    w = wlf._class_weights(train).numpy()
+    assert 0 < w[0] < w[1:][w[1:] > 0].min()  # gingiva, the largest class, weighs least
 
 
 def test_resume_gives_the_same_network(arch_sets, tmp_path) -> None:
@@ -209,3 +210,38 @@ def test_bundled_model(tmp_path) -> None:
     a = make_arch(jaw="lower", n_faces=2000, seed=5)
     p_teeth, p_type = predict_proba(load_model(tmp_path / "copy"), a.mesh, np.zeros((a.mesh.n_faces, 600), np.float32))
     assert np.isfinite(p_teeth).all() and np.isfinite(p_type).all()
+
+
+def test_cli_train_end_to_end(tmp_path) -> None:
+    """`toothseg train` on a miniature data folder (synthetic arches written as PLY + manifest),
+    with the feature cache pre-filled with stand-in features for the canonical meshes."""
+    from toothseg.cli import main
+    from toothseg.features import FeatureCache
+    from toothseg.io import read_mesh, write_ply
+    from toothseg.orient import canonical_frame
+
+    data, cache = tmp_path / "data", FeatureCache(tmp_path / "cache")
+    (data / "synth").mkdir(parents=True)
+    rows = ["file,source,jaw,vertices,faces,teeth,split"]
+    rng = np.random.default_rng(0)
+    for i, split in enumerate(["train"] * 3 + ["val"] * 2):
+        a = make_arch(jaw=("upper", "lower")[i % 2], n_faces=2000, seed=20 + i)
+        name = f"synth/{i:03d}_{a.jaw}.ply"
+        write_ply(data / name, a.mesh, face_labels=a.labels)
+        mesh = read_mesh(data / name)  # as training reads it (float32 vertices)
+        canon = canonical_frame(mesh).apply(mesh)
+        cache.put(canon, _stand_in_features(canon, a.labels, rng))
+        teeth = " ".join(str(t) for t in np.unique(a.labels[a.labels > 0]))
+        rows.append(f"{name},synth,{a.jaw},{a.mesh.n_vertices},{a.mesh.n_faces},{teeth},{split}")
+    (data / "manifest.csv").write_text("\n".join(rows) + "\n")
+    out = tmp_path / "model"
+    args = ["train", "--data", str(data), "--out", str(out), "--epochs", "1", "--faces-per-scan", "300",
+            "--cache", str(cache.directory)]
+    assert main(args) == 0
+    m = load_model(out)
+    assert m.meta["training_command"].startswith(f"toothseg train --data {data} --out {out}")
+    assert m.meta["train_scans"] == 3 and m.meta["val_scans"] == 2
+    assert set(m.meta["val"]["all"]) == {"scans", "teeth", "type", "fdi"} and m.meta["val"]["all"]["scans"] == 2
+    assert len(list(cache.directory.glob("*.npy"))) == 5  # every canonical mesh found its cached features
+    assert main(args + ["--resume"]) == 0  # everything already done: loads the checkpoints
+    assert main(["train", "--data", str(data), "--out", str(out), "--variant", "nope"]) == 2

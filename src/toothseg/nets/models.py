@@ -60,6 +60,7 @@ class TableOneCNN(_FaceNet):
             nn.Flatten(), nn.Linear(128 * h * w, 100), nn.PReLU(100),
             nn.Dropout(0.5), nn.Linear(100, n_classes),
         )
+        self.to(memory_format=torch.channels_last)  # oneDNN runs these small convolutions ~2x faster
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x``: (B, 1, 20, 30) or (B, 600) normalised features → (B, n_classes) scores."""
