@@ -47,6 +47,16 @@ def test_match_types_leaves_gaps():
     assert len(match_types(np.zeros((10, 8)))[0]) == 10
 
 
+def test_small_fragment_does_not_shift_numbers():
+    probs = np.full((8, 8), 0.02)
+    for k, t in enumerate([1, 2, 3, 4, 0, 5, 6, 7]):
+        probs[k, (t or 6) - 1] = 0.6  # row 4: a sliver of tooth 4 that looks like a first molar
+    weights = np.ones(8)
+    weights[4] = 0.05
+    types = match_types(np.log(probs), weights)[0]
+    assert types[[0, 1, 2, 3, 5, 6, 7]].tolist() == [1, 2, 3, 4, 5, 6, 7]
+
+
 @pytest.mark.parametrize("missing", [(), (14,), (12, 25, 26)])
 def test_numbering_with_missing_teeth(missing):
     a = make_arch("upper", n_faces=12000, seed=5, missing=missing)

@@ -139,10 +139,10 @@ def fuzzy_refine(mesh: Mesh, labels: np.ndarray, width: float = 2.0, sigma: floa
     """Improved fuzzy clustering (section 4.6, Eq. 10-11), one binary min-cut per tooth.
 
     For tooth l the fuzzy region is the faces within ``width`` mm (geodesic) of l's boundary, on
-    the tooth side at most ``INNER_SHARE`` of the tooth's largest inner distance, so that a
-    core of the tooth stays outside the region. Its
-    faces next to the rest of tooth l are tied to l (set S), those next to anything else to
-    not-l (set T) (Eq. 11's infinite capacities), and the cut between minimises the sum of
+    the tooth side at most ``INNER_SHARE`` of the tooth's largest inner distance, so that a core
+    of the tooth stays outside the region. Its faces next to the rest of tooth l are tied to l
+    (set S), those next to anything else to not-l (set T) (Eq. 11's infinite capacities), and
+    the cut between minimises the sum of
     ``Cap_new = Cap / (1 + exp(-x²/σ))`` (Eq. 10) over the cut edges, x the mean geodesic
     distance (mm) of the edge's two faces to l's current boundary. Faces that leave l take the
     label of their nearest other neighbour.
@@ -152,8 +152,10 @@ def fuzzy_refine(mesh: Mesh, labels: np.ndarray, width: float = 2.0, sigma: floa
     cap0 = angular_capacity(mesh)
     for l in _tooth_labels(out):
         tooth = out == l
-        x = boundary_distance(mesh, out, int(l))
-        inside = x[tooth].max() if tooth.any() else 0.0
+        if not tooth.any():  # absorbed by a neighbour refined before it
+            continue
+        x = boundary_distance(mesh, out, int(l), limit=width / INNER_SHARE)
+        inside = x[tooth].max()  # inf when the tooth reaches beyond the limit
         region = np.where(tooth, x <= min(width, INNER_SHARE * inside), x <= width)
         ri, rj = region[fa[:, 0]], region[fa[:, 1]]
         s_set = np.zeros(mesh.n_faces, dtype=bool)
@@ -287,6 +289,8 @@ def smooth_boundaries(
     weights = _edge_weights(mesh, lam, tau2, eta)
     for l in _tooth_labels(out):
         tooth = out == l
+        if not tooth.any():
+            continue
         ring = _ring(mesh, tooth, rings)
         ri, rj = ring[fa[:, 0]], ring[fa[:, 1]]
         inner = np.zeros(mesh.n_faces, dtype=bool)

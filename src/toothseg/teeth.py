@@ -236,7 +236,7 @@ def split_sticky(
         new = int(out.max()) + 1
         out[faces[part == 1]] = new
         todo += [(i, t, depth + 1), (new, t, depth + 1)]
-    return np.where(out > 0, _components(mesh, out), 0)
+    return _components(mesh, out)
 
 
 def arch_order(mesh: Mesh, inst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -257,29 +257,34 @@ def arch_order(mesh: Mesh, inst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cx, np.arctan2(cx, cy - y0)
 
 
-def match_types(log_probs: np.ndarray, repeat_penalty: float = np.log(1e-3)) -> tuple[np.ndarray, float]:
+def match_types(
+    log_probs: np.ndarray, weights: np.ndarray | None = None, repeat_penalty: float = np.log(1e-3)
+) -> tuple[np.ndarray, float]:
     """Monotone assignment of tooth types to the teeth of one side, ordered from the midline.
 
-    ``log_probs`` (K, 8): log mean type probability of each tooth. Returns (K,) types 1..8,
-    non-decreasing, that maximise the summed log-probability, and that maximum. A type may be
-    skipped (a missing tooth) at no cost and repeated (one tooth in two pieces) at
-    ``repeat_penalty``, so a gap never shifts the numbers of the teeth behind it.
+    ``log_probs`` (K, 8): log mean type probability of each tooth; ``weights`` (K,) scale each
+    tooth's terms (default 1). Returns (K,) types 1..8, non-decreasing, that maximise the
+    weighted sum of log-probabilities, and that maximum. A type may be skipped (a missing tooth)
+    at no cost and repeated (one tooth in two pieces) at ``weight × repeat_penalty``, so a gap
+    never shifts the numbers of the teeth behind it.
     """
     k = len(log_probs)
     if k == 0:
         return np.zeros(0, dtype=np.int64), 0.0
+    w = np.ones(k) if weights is None else np.asarray(weights, dtype=np.float64)
+    lp = log_probs * w[:, None]
     score = np.empty((k, 8))
     back = np.zeros((k, 8), dtype=np.int64)
-    score[0] = log_probs[0]
+    score[0] = lp[0]
     for i in range(1, k):
         prev = score[i - 1]
         for t in range(8):
-            stay = prev[t] + repeat_penalty
+            stay = prev[t] + w[i] * repeat_penalty
             lower = int(np.argmax(prev[:t])) if t else -1
             if lower < 0 or stay >= prev[lower]:
-                back[i, t], score[i, t] = t, stay + log_probs[i, t]
+                back[i, t], score[i, t] = t, stay + lp[i, t]
             else:
-                back[i, t], score[i, t] = lower, prev[lower] + log_probs[i, t]
+                back[i, t], score[i, t] = lower, prev[lower] + lp[i, t]
     types = np.empty(k, dtype=np.int64)
     types[-1] = int(np.argmax(score[-1]))
     for i in range(k - 1, 0, -1):
@@ -299,7 +304,8 @@ def assign_fdi(
 
     The instances are ordered along the arch (:func:`arch_order`); the arch is split into right
     and left between two consecutive instances, and each side is typed from the midline outward
-    by :func:`match_types`. The split maximises the two sides' scores plus, for every tooth, the
+    by :func:`match_types`, each instance weighted by its area over the median instance area
+    (at most 1), so that a fragment cannot push a whole tooth off its number. The split maximises the two sides' scores plus, for every tooth, the
     log-probability of its side under a logistic step of width ``side_width`` mm across x = 0
     (left is the sign :func:`toothseg.orient.left_sign` gives). Type probabilities thus decide
     where the midline falls when the frame's x = 0 misses it by a few mm (as when one arch end
@@ -312,19 +318,21 @@ def assign_fdi(
     ids = np.arange(1, len(cx))
     ids = ids[np.argsort(sgn * angle[ids], kind="stable")]  # patient's right molars first
     logp = np.log(np.maximum(mean[ids], p_min))
+    area = np.bincount(inst, weights=mesh.face_areas, minlength=len(cx))[ids]
+    w = np.minimum(1.0, area / np.median(area)) if len(ids) else area
     z = sgn * cx[ids] / side_width
     log_left, log_right = -np.logaddexp(0.0, -z), -np.logaddexp(0.0, z)
     best, best_split = -np.inf, 0
     for c in range(len(ids) + 1):
-        total = match_types(logp[:c][::-1])[1] + match_types(logp[c:])[1]
-        total += log_right[:c].sum() + log_left[c:].sum()
+        total = match_types(logp[:c][::-1], w[:c][::-1])[1] + match_types(logp[c:], w[c:])[1]
+        total += (w[:c] * log_right[:c]).sum() + (w[c:] * log_left[c:]).sum()
         if total > best:
             best, best_split = total, c
     c = best_split
     types = np.zeros(len(cx), dtype=np.int64)
     left = np.zeros(len(cx), dtype=bool)
-    types[ids[:c][::-1]] = match_types(logp[:c][::-1])[0]
-    types[ids[c:]] = match_types(logp[c:])[0]
+    types[ids[:c][::-1]] = match_types(logp[:c][::-1], w[:c][::-1])[0]
+    types[ids[c:]] = match_types(logp[c:], w[c:])[0]
     left[ids[c:]] = True
     return fdi_from(jaw, left[inst], np.where(inst > 0, types[inst], 0))
 
