@@ -10,9 +10,9 @@ Every scan is moved into one frame before any later stage looks at it:
 Handedness. Anatomically superior × anterior = patient's left, so with ``z`` occlusal and ``y``
 anterior the ``+x`` side is the patient's **left on an upper jaw** (occlusal = inferior) and the
 patient's **right on a lower jaw** (occlusal = superior). No rigid motion can put quadrant 3 at
-``+x`` with ``z`` occlusal and ``y`` anterior: that would be a mirror image. :func:`left_sign`
-gives the sign of ``x`` on the patient's left (+1 upper, −1 lower); measured on the 202 shared
-scans, whose left/right was checked against their geometry, it holds for every one.
+``+x`` with ``z`` occlusal and ``y`` anterior: that would be a mirror image. :func:`toothseg.fdi.left_sign`
+(re-exported here) gives the sign of ``x`` on the patient's left (+1 upper, −1 lower); on the 202
+shared scans, whose left/right was checked against their geometry, it holds for every one.
 
 Two ways to find ``z`` (Section 4.1):
 
@@ -42,15 +42,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .fdi import Jaw
+from .fdi import Jaw, left_sign
 from .mesh import Mesh
 
 __all__ = ["Frame", "Orienter", "canonical_frame", "JawDetector", "detect_jaw", "left_sign", "largest_plane"]
-
-
-def left_sign(jaw: Jaw) -> int:
-    """Sign of canonical ``x`` on the patient's left: +1 for an upper jaw, −1 for a lower jaw."""
-    return 1 if jaw == "upper" else -1
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,13 @@ vertex in the upper half of the height range that is the highest vertex within `
 millimetres (measured in edge rings of the median edge length) — the cusp tips and incisal
 edges. Geodesic distances to them are shortest paths over the mesh edges (scipy Dijkstra).
 
+Two deviations from the paper, both measured on the 202 shared scans (docs/RESULTS.md,
+"Front-end"): with the paper's λ = 100 and Eq. 3 as written the cut is degenerate (one label
+everywhere on most scans: 43 % agreement with the ground truth), so the defaults are λ = 3 at
+16k faces (scaled by √F, see ``lam``) and Eq. 3's E1(l=0) remapped so that 0.75, not 0.5, is
+the point of indifference (intraoral scans have no base, so the crowns start higher up the
+height range than on the paper's casts). The paper's values are one argument away.
+
 Region codes: 0 gingiva, 1 teeth, 2 boundary band.
 """
 
@@ -84,7 +91,9 @@ class RoughRegions:
     Parameters
     ----------
     alpha : weights of height, geodesic and XY-distance cues (Eq. 2), summing to 1.
-    lam : λ of Eq. 1, weight of the pairwise term.
+    lam : λ of Eq. 1, the weight of the pairwise term, for a mesh of ``reference_faces`` faces.
+        The unary sum grows with the face count F and a cut's length with √F, so the λ applied
+        is ``lam · sqrt(F / reference_faces)``: the same balance at every resolution.
     eta_convex, eta_concave : η of the angular distance for convex and concave edges (Eq. 4).
     band_rings : BFS iterations around the cut that form the boundary band.
     threshold : the value of Eq. 3's E1(l=0) at which both labels cost the same; the paper's
@@ -96,11 +105,12 @@ class RoughRegions:
     def __init__(
         self,
         alpha: tuple[float, float, float] = (0.4, 0.5, 0.1),
-        lam: float = 100.0,
+        lam: float = 3.0,
+        reference_faces: int = 16_000,
         eta_convex: float = 0.05,
         eta_concave: float = 1.0,
         band_rings: int = 5,
-        threshold: float = 0.5,
+        threshold: float = 0.75,
         sharp_radius: float = 2.0,
         sharp_min_height: float = 0.5,
     ) -> None:
@@ -108,6 +118,7 @@ class RoughRegions:
             raise ValueError("alpha must sum to 1 (Eq. 2)")
         self.alpha = alpha
         self.lam = lam
+        self.reference_faces = reference_faces
         self.eta_convex = eta_convex
         self.eta_concave = eta_concave
         self.band_rings = band_rings
@@ -148,7 +159,7 @@ class RoughRegions:
         g = maxflow.Graph[float]()
         nodes = g.add_nodes(mesh.n_faces)
         fa = mesh.face_adjacency
-        w = self.lam * self.pairwise(mesh)
+        w = self.lam * np.sqrt(mesh.n_faces / self.reference_faces) * self.pairwise(mesh)
         g.add_edges(nodes[fa[:, 0]], nodes[fa[:, 1]], w, w)
         # source side = gingiva (pays the sink capacity E1(l=0)), sink side = teeth (pays E1(l=1))
         g.add_grid_tedges(nodes, 1.0 - gingiva_cost, gingiva_cost)

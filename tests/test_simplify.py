@@ -1,0 +1,97 @@
+"""Boundary-aware simplification and back-projection on synthetic arches."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toothseg.mesh import Mesh
+from toothseg.regions import BOUNDARY, GINGIVA, rough_regions
+from toothseg.simplify import DEFAULT_TARGET_FACES, Simplifier, backproject, quality_from_weights, simplify
+from toothseg.synth import make_arch
+
+
+@pytest.fixture(scope="module")
+def arch():
+    a = make_arch("upper", n_faces=60000, seed=6)
+    return a, rough_regions(a.mesh).codes
+
+
+@pytest.fixture(scope="module")
+def simplified(arch):
+    a, codes = arch
+    return {mode: Simplifier(mode=mode, target_faces=8000).simplify(a.mesh, codes) for mode in ("boundary", "uniform")}
+
+
+def _density(original: Mesh, codes: np.ndarray, simple: Mesh) -> np.ndarray:
+    """Faces per mm² of the simplified mesh in each region (regions carried by nearest centroid)."""
+    rc = backproject(original, simple, codes)
+    return np.array([(rc == k).sum() / simple.face_areas[rc == k].sum() for k in range(3)])
+
+
+def test_hits_target_face_count(simplified):
+    for mode, s in simplified.items():
+        assert abs(s.n_faces - 8000) <= 8, mode
+
+
+def test_boundary_band_keeps_five_times_gingiva_density(arch, simplified):
+    a, codes = arch
+    d = _density(a.mesh, codes, simplified["boundary"])
+    assert d[BOUNDARY] > 5 * d[GINGIVA]
+    u = _density(a.mesh, codes, simplified["uniform"])
+    assert d[BOUNDARY] / d[GINGIVA] > u[BOUNDARY] / u[GINGIVA]
+
+
+def test_round_trip_keeps_labels(arch, simplified):
+    a, _ = arch
+    area = a.mesh.face_areas
+    for mode, s in simplified.items():
+        carried = backproject(a.mesh, s, a.labels)
+        back = backproject(s, a.mesh, carried)
+        assert area[back == a.labels].sum() / area.sum() > 0.98, mode
+
+
+def test_no_op_at_or_below_target():
+    a = make_arch("lower", n_faces=4000, seed=1)
+    assert simplify(a.mesh, np.zeros(a.mesh.n_faces, dtype=np.int8)) is a.mesh
+    assert Simplifier(target_faces=a.mesh.n_faces).simplify(a.mesh, np.zeros(a.mesh.n_faces)) is a.mesh
+
+
+def test_target_by_ratio_and_default():
+    assert Simplifier(ratio=0.2).target(250_000) == 50_000
+    assert Simplifier().target(250_000) == DEFAULT_TARGET_FACES
+    with pytest.raises(ValueError):
+        Simplifier(ratio=0.2, target_faces=1000)
+    with pytest.raises(ValueError):
+        Simplifier(mode="fancy")
+
+
+def test_boundary_mode_needs_codes(arch):
+    a, _ = arch
+    with pytest.raises(ValueError):
+        Simplifier(target_faces=1000).simplify(a.mesh)
+
+
+def test_quality_makes_pymeshlab_factor_equal_the_weight():
+    w = np.array([1.0, 20.0, 100.0, 500.0])
+    q = quality_from_weights(w)
+    np.testing.assert_allclose(1 + 99 * q**2, [1.0, 20.0, 100.0, 100.0])
+    assert q.max() == 1.0  # the [0, 1] rescaling leaves it unchanged
+
+
+def test_backproject_is_exact_on_identical_meshes():
+    a = make_arch("upper", n_faces=5000, seed=2)
+    m = a.mesh
+    for k in (1, 3):
+        np.testing.assert_array_equal(backproject(m, m, a.labels, k=k), a.labels)
+    probs = np.random.default_rng(0).dirichlet(np.ones(5), m.n_faces)
+    np.testing.assert_allclose(backproject(m, m, probs, k=1), probs)
+    out = backproject(m, m, probs, k=4)
+    assert out.shape == probs.shape
+    np.testing.assert_allclose(out.sum(axis=1), 1.0)
+
+
+def test_backproject_checks_lengths():
+    a = make_arch("upper", n_faces=5000, seed=2)
+    with pytest.raises(ValueError):
+        backproject(a.mesh, a.mesh, a.labels[:-1])
