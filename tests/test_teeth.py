@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toothseg.fdi import mirror, tooth_type
+from toothseg.fdi import is_left, mirror, tooth_type
 from toothseg.mesh import Mesh
+from toothseg.orient import left_sign
 from toothseg.simnet import simulate_probabilities
 from toothseg.synth import make_arch
 from toothseg.teeth import (
@@ -57,27 +58,28 @@ def test_small_fragment_does_not_shift_numbers():
     assert types[[0, 1, 2, 3, 5, 6, 7]].tolist() == [1, 2, 3, 4, 5, 6, 7]
 
 
-@pytest.mark.parametrize("missing", [(), (14,), (12, 25, 26)])
-def test_numbering_with_missing_teeth(missing):
-    a = make_arch("upper", n_faces=12000, seed=5, missing=missing)
+@pytest.mark.parametrize("jaw,missing", [("upper", ()), ("upper", (14,)), ("upper", (12, 25, 26)), ("lower", (35, 46))])
+def test_numbering_with_missing_teeth(jaw, missing):
+    a = make_arch(jaw, n_faces=12000, seed=5, missing=missing)
     m, g = a.mesh, a.labels
-    fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=1), "upper")
+    fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=1), jaw)
     assert set(np.unique(fdi)) == set(np.unique(g))
     for t in np.unique(g[g > 0]):
         assert _best_iou(fdi, g, t) > 0.9
     assert np.mean(fdi == g) > 0.98
 
 
-def test_left_right_follow_x():
-    """Mirroring the arch in x swaps every tooth to the other side (canonical frame: +x is the
-    patient's left on an upper jaw, toothseg.orient.left_sign)."""
-    a = make_arch("upper", n_faces=12000, seed=6)
+@pytest.mark.parametrize("jaw", ["upper", "lower"])
+def test_left_right_follow_x(jaw):
+    """The patient's left is on the side of x that toothseg.orient.left_sign gives (+x upper,
+    -x lower); mirroring the arch in x swaps every tooth to the other side."""
+    a = make_arch(jaw, n_faces=12000, seed=6)
     m, g = a.mesh, a.labels
-    fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=2), "upper")
+    fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=2), jaw)
     assert np.mean(fdi == g) > 0.99
-    assert np.all(m.face_centroids[(fdi // 10) == 2, 0] > -2.0)
+    assert np.all(m.face_centroids[is_left(fdi), 0] * left_sign(jaw) > -2.0)
     flipped = Mesh(m.vertices * np.array([-1.0, 1.0, 1.0]), m.faces[:, ::-1])
-    fdi_f = number_teeth(flipped, tooth_type(g), _type_probs(flipped, g, seed=2), "upper")
+    fdi_f = number_teeth(flipped, tooth_type(g), _type_probs(flipped, g, seed=2), jaw)
     assert np.mean(fdi_f == mirror(g)) > 0.99
 
 
