@@ -103,6 +103,8 @@ def min_cut(cost1: np.ndarray, edges: np.ndarray, caps: np.ndarray, rev_caps: np
 
     ``cost1`` is the cost of x_i = 1 relative to x_i = 0; x = True is max-flow's sink side.
     """
+    if len(cost1) == 0:
+        return np.zeros(0, dtype=bool)
     g = maxflow.Graph[float]()
     nodes = g.add_nodes(len(cost1))
     if len(edges):
@@ -202,7 +204,7 @@ def alpha_expansion(
     return lab
 
 
-def _gco_expansion(unary: np.ndarray, edges: np.ndarray, w: np.ndarray, n_iter: int, init: np.ndarray | None) -> np.ndarray:
+def _gco_expansion(unary: np.ndarray, edges: np.ndarray, w: np.ndarray, n_iter: int, init: np.ndarray) -> np.ndarray:
     """Alpha-expansion by GCO (optional ``gco-wrapper``; research-only licence)."""
     try:
         import gco
@@ -210,8 +212,8 @@ def _gco_expansion(unary: np.ndarray, edges: np.ndarray, w: np.ndarray, n_iter: 
         raise ImportError("backend='gco' needs the optional package gco-wrapper (research-only licence)") from exc
     n_lab = unary.shape[1]
     e = np.sort(edges, axis=1).astype(np.int32)
-    kw = {} if init is None else {"init_labels": np.asarray(init, dtype=np.int32)}
-    lab = gco.cut_general_graph(e, w, unary, 1.0 - np.eye(n_lab), n_iter=n_iter, algorithm="expansion", **kw)
+    lab = gco.cut_general_graph(e, w, unary, 1.0 - np.eye(n_lab), n_iter=n_iter, algorithm="expansion",
+                                init_labels=np.asarray(init, dtype=np.int32))
     return np.asarray(lab, dtype=np.int64)
 
 
@@ -221,8 +223,9 @@ class LabelOptimizer:
 
     ``LabelOptimizer(lam=20).fit_predict(mesh, probs)`` returns the (F,) column index of the label
     of every face; λ = 20 after the teeth-gingiva network, 100 after the inter-teeth network
-    (section 4.4), 50 for splitting sticky teeth (appendix). ``free`` restricts the optimisation
-    to some faces (e.g. a boundary band): the others keep ``init`` and act as boundary conditions.
+    (section 4.4), 50 for splitting sticky teeth (appendix). ``init`` is the starting labelling
+    (default: the most probable label); ``free`` restricts the optimisation to some faces (e.g. a
+    boundary band): the others keep ``init`` and act as boundary conditions.
     After a call, ``energy_`` is the final energy and ``energies_`` its history.
     """
 
@@ -251,10 +254,11 @@ class LabelOptimizer:
         if free is not None:
             unary, edges, w, idx = _restrict(unary, edges, w, start, np.asarray(free, dtype=bool))
         self.energies_ = []
+        init_sub = start if free is None else start[idx]
         if self.backend == "gco":
-            sub = _gco_expansion(unary, edges, w, self.n_iter, None if free is None else start[idx])
+            sub = _gco_expansion(unary, edges, w, self.n_iter, init_sub)
         else:
-            sub = alpha_expansion(unary, edges, w, self.n_iter, None if free is None else start[idx], self.energies_)
+            sub = alpha_expansion(unary, edges, w, self.n_iter, init_sub, self.energies_)
         self.energy_ = energy(sub, unary, edges, w)
         if free is None:
             return sub
