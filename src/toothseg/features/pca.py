@@ -1,0 +1,108 @@
+"""PCA block (48 dims): eigenvalue features of the neighbourhood covariance at 4 radii.
+
+Kalogerakis et al. 2010 (kept by Guo et al. 2015 and Xu et al. 2018, Sec. 4.2) use ratios of the
+singular values of the covariance of surface points around each face at several radii. Here
+the area-weighted covariance of the surface samples (:mod:`toothseg.features._local`) inside a
+ball of radius ``r`` around the centroid of face ``i`` is taken, its eigenvalues ``l1 >= l2 >= l3 >= 0`` (mm^2) and
+``e_k = l_k / (l1 + l2 + l3)``.
+
+Scales: ``RADII_MM`` = 2, 4, 6, 8 mm. Per scale, 12 unitless features (``QUANTITIES``):
+e1, e2, e3; linearity ``(l1-l2)/l1``; planarity ``(l2-l3)/l1``; sphericity ``l3/l1``;
+omnivariance ``(e1 e2 e3)^(1/3)``; anisotropy ``(l1-l3)/l1``; eigenentropy ``-sum e ln e``;
+spread ``sqrt(l1+l2+l3)/r``; offset ``|mean - c_i|/r`` (large at borders and creases); and
+normal variance ``n_i^T C n_i / (l1+l2+l3)``, the share of the spread along the face normal
+(equal to e3 where the least-variance axis is the normal; unlike ``|v3 . n_i|`` it stays
+well defined when eigenvalues coincide).
+All are bounded (the classic raw ratios ``l1/l3`` are not, so they are replaced by the
+linearity/planarity/sphericity family). Order: scale-major, quantity fastest: column
+``12*s + q`` (so the 12 features of one radius sit side by side, radii in consecutive runs).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ..mesh import Mesh
+from ._local import SurfaceSample, ball, build_grid, surface_sample
+
+__all__ = ["RADII_MM", "QUANTITIES", "DIM", "names", "compute"]
+
+RADII_MM = (2.0, 4.0, 6.0, 8.0)
+QUANTITIES = (
+    "e1", "e2", "e3", "linearity", "planarity", "sphericity", "omnivariance", "anisotropy",
+    "eigenentropy", "spread", "offset", "normal_variance",
+)
+DIM = len(RADII_MM) * len(QUANTITIES)
+
+
+def names() -> list[str]:
+    return [f"PCA.{q}.r{r:g}" for r in RADII_MM for q in QUANTITIES]
+
+
+@njit(parallel=True, cache=True)
+def _moments(start, order, lo, cell, dims, cd, ad, c, radii):  # pragma: no cover - numba
+    """(F, S, 10) area-weighted sums per annulus: w, w d (3), w d d^T (xx, xy, xz, yy, yz, zz)."""
+    nf = c.shape[0]
+    ns = radii.shape[0]
+    out = np.zeros((nf, ns, 10))
+    rmax = radii[ns - 1]
+    for i in prange(nf):
+        nb = ball(start, order, lo, cell, dims, cd, c[i], rmax)
+        acc = np.zeros((ns, 10))
+        for k in range(nb.shape[0]):
+            j = nb[k]
+            dx = cd[j, 0] - c[i, 0]
+            dy = cd[j, 1] - c[i, 1]
+            dz = cd[j, 2] - c[i, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            s = 0
+            while radii[s] <= d:
+                s += 1
+            w = ad[j]
+            acc[s, 0] += w
+            acc[s, 1] += w * dx
+            acc[s, 2] += w * dy
+            acc[s, 3] += w * dz
+            acc[s, 4] += w * dx * dx
+            acc[s, 5] += w * dx * dy
+            acc[s, 6] += w * dx * dz
+            acc[s, 7] += w * dy * dy
+            acc[s, 8] += w * dy * dz
+            acc[s, 9] += w * dz * dz
+        out[i] = acc
+    return out
+
+
+def compute(mesh: Mesh, sample: SurfaceSample | None = None) -> np.ndarray:
+    """(F, 48) float32 PCA block, column ``12*s + q``."""
+    smp = sample if sample is not None else surface_sample(mesh)
+    c, n = mesh.face_centroids, mesh.face_normals
+    r = np.asarray(RADII_MM, dtype=np.float64)
+    m = np.cumsum(_moments(*build_grid(smp.points, r[-1]), smp.points, smp.areas, c, r), axis=1)
+    w = np.maximum(m[..., 0], 1e-30)
+    mean = m[..., 1:4] / w[..., None]
+    second = m[..., [4, 5, 6, 5, 7, 8, 6, 8, 9]].reshape(m.shape[:2] + (3, 3)) / w[..., None, None]
+    cov = second - mean[..., :, None] * mean[..., None, :]
+    lam = np.linalg.eigvalsh(cov)  # ascending
+    lam = np.maximum(lam[..., ::-1], 0.0)  # l1 >= l2 >= l3
+    l1, l2, l3 = np.moveaxis(lam, -1, 0)
+    tot = lam.sum(axis=-1)
+    e = lam / np.maximum(tot, 1e-30)[..., None]
+    l1s = np.maximum(l1, 1e-30)
+    ent = -np.sum(e * np.log(np.maximum(e, 1e-30)), axis=-1)
+    normal_var = np.einsum("fi,fsij,fj->fs", n, cov, n) / np.maximum(tot, 1e-30)
+    feats = np.stack(
+        [
+            e[..., 0], e[..., 1], e[..., 2],
+            (l1 - l2) / l1s, (l2 - l3) / l1s, l3 / l1s,
+            np.cbrt(e[..., 0] * e[..., 1] * e[..., 2]),
+            (l1 - l3) / l1s,
+            ent,
+            np.sqrt(tot) / r,
+            np.linalg.norm(mean, axis=-1) / r,
+            np.clip(normal_var, 0.0, 1.0),
+        ],
+        axis=-1,
+    )  # (F, S, 12)
+    return feats.reshape(len(c), DIM).astype(np.float32)
