@@ -1,7 +1,8 @@
 """Label optimisation, numbering and full-resolution refinement on simulated network output.
 
 Run: ``nice .venv/bin/python benchmarks/bench_labelopt.py [SECTION ...]`` with sections
-``cut`` (Eq. 8 on the shared validation scans), ``time`` (16k and 256k faces), ``number``
+``cut`` (Eq. 8 on the shared validation scans), ``time`` (16k and 256k faces: Eq. 8 and the
+whole full-resolution stage), ``number``
 (FDI numbering on the validation scans), ``refine`` (decimated labels mapped back, Eq. 10-11 and
 16), ``synth`` (refinement and sticky teeth on synthetic arches), ``breadth`` (mean breadths of
 the shared training scans against the defaults), ``gco`` (the optional GCO backend). No section:
@@ -23,7 +24,7 @@ from toothseg.io import read_scan
 from toothseg.mesh import Mesh
 from toothseg.metrics import cut_discrepancy, face_accuracy, tooth_overlaps
 from toothseg.orient import canonical_frame
-from toothseg.refine import fuzzy_refine, nearest_faces, smooth_boundaries
+from toothseg.refine import fuzzy_refine, nearest_faces, refine_full_resolution, smooth_boundaries
 from toothseg.simnet import simulate_probabilities
 from toothseg.synth import make_arch
 from toothseg.teeth import DEFAULT_BREADTH, breadth_statistics, number_teeth, split_sticky, tooth_instances
@@ -98,6 +99,17 @@ def bench_time() -> None:
             dt = time.perf_counter() - t0
             print(f"time {m.n_faces:6d} faces, {name:9s}: {dt:6.2f} s, {max(len(opt.energies_) - 1, 1)} moves, "
                   f"accuracy {np.mean(p.argmax(1) == truth):.4f} -> {np.mean(lab == truth):.4f}")
+        if times:
+            co = _decimate(s.mesh, 4000)
+            classes = np.unique(s.face_labels)
+            co_labels = s.face_labels[nearest_faces(s.mesh, co)]
+            p_co = simulate_probabilities(co, co_labels, classes, margin=3.0, seed=0)
+            t0 = time.perf_counter()
+            out = refine_full_resolution(co, co_labels, p_co, classes, m)
+            dt = time.perf_counter() - t0
+            mapped = co_labels[nearest_faces(co, m)]
+            print(f"time refine_full_resolution 4000 -> {m.n_faces} faces: {dt:.2f} s, "
+                  f"accuracy {face_accuracy(m, mapped, g):.4f} -> {face_accuracy(m, out, g):.4f}")
 
 
 def bench_number() -> None:
