@@ -24,7 +24,8 @@ from toothseg.io import read_scan
 from toothseg.mesh import Mesh
 from toothseg.metrics import cut_discrepancy, face_accuracy, tooth_overlaps
 from toothseg.orient import canonical_frame
-from toothseg.refine import fuzzy_refine, nearest_faces, refine_full_resolution, smooth_boundaries
+from toothseg.refine import fuzzy_refine, refine_full_resolution, smooth_boundaries
+from toothseg.simplify import backproject
 from toothseg.simnet import simulate_probabilities
 from toothseg.synth import make_arch
 from toothseg.teeth import DEFAULT_BREADTH, breadth_statistics, number_teeth, split_sticky, tooth_instances
@@ -102,12 +103,12 @@ def bench_time() -> None:
         if times:
             co = _decimate(s.mesh, 4000)
             classes = np.unique(s.face_labels)
-            co_labels = s.face_labels[nearest_faces(s.mesh, co)]
+            co_labels = backproject(s.mesh, co, s.face_labels)
             p_co = simulate_probabilities(co, co_labels, classes, margin=3.0, seed=0)
             t0 = time.perf_counter()
-            out = refine_full_resolution(co, co_labels, p_co, classes, m)
+            mapped = backproject(co, m, co_labels)
+            out = refine_full_resolution(m, mapped, backproject(co, m, p_co), classes)
             dt = time.perf_counter() - t0
-            mapped = co_labels[nearest_faces(co, m)]
             print(f"time refine_full_resolution 4000 -> {m.n_faces} faces: {dt:.2f} s, "
                   f"accuracy {face_accuracy(m, mapped, g):.4f} -> {face_accuracy(m, out, g):.4f}")
 
@@ -152,9 +153,9 @@ def bench_refine() -> None:
         rows, t0 = [], time.perf_counter()
         for _, s in track(_scans("val"), description=f"refine, {4**times}x faces"):
             co = _decimate(s.mesh, 4000)
-            coarse_labels = s.face_labels[nearest_faces(s.mesh, co)]
+            coarse_labels = backproject(s.mesh, co, s.face_labels)
             m, g = _subdivide(s.mesh, s.face_labels, times)
-            rows.append(_refine_rows(m, g, coarse_labels[nearest_faces(co, m)]))
+            rows.append(_refine_rows(m, g, backproject(co, m, coarse_labels)))
         _print_refine(f"refine decimated 4000 -> original x{4**times}", rows, time.perf_counter() - t0)
 
 
@@ -163,7 +164,7 @@ def bench_synth() -> None:
     for seed in track(range(6), description="synthetic refinement"):
         jaw = ("upper", "lower")[seed % 2]
         co, fi = make_arch(jaw, n_faces=16000, seed=seed), make_arch(jaw, n_faces=100000, seed=seed)
-        rows.append(_refine_rows(fi.mesh, fi.labels, co.labels[nearest_faces(co.mesh, fi.mesh)]))
+        rows.append(_refine_rows(fi.mesh, fi.labels, backproject(co.mesh, fi.mesh, co.labels)))
     _print_refine("refine synthetic 16k -> 100k", rows, time.perf_counter() - t0)
     pairs = [("upper", (11, 21)), ("upper", (13, 14)), ("upper", (14, 15)), ("upper", (16, 17)),
              ("lower", (31, 41)), ("lower", (33, 34)), ("lower", (45, 46))]

@@ -12,12 +12,12 @@ from toothseg.mesh import Mesh
 from toothseg.refine import (
     boundary_distance,
     fuzzy_refine,
-    nearest_faces,
     refine_full_resolution,
     reoptimize_band,
     smooth_boundaries,
 )
 from toothseg.simnet import simulate_probabilities
+from toothseg.simplify import backproject
 from toothseg.synth import make_arch
 
 
@@ -25,7 +25,7 @@ from toothseg.synth import make_arch
 def pair():
     coarse = make_arch("upper", n_faces=4000, seed=11)
     fine = make_arch("upper", n_faces=30000, seed=11)
-    mapped = coarse.labels[nearest_faces(coarse.mesh, fine.mesh)]
+    mapped = backproject(coarse.mesh, fine.mesh, coarse.labels)
     return coarse, fine, mapped
 
 
@@ -34,9 +34,9 @@ def _scores(mesh: Mesh, labels: np.ndarray, gt: np.ndarray) -> tuple[float, floa
             float(boundary_edges(mesh, labels)[1].sum()))
 
 
-def test_nearest_faces_identity(pair):
-    m = pair[1].mesh
-    assert np.array_equal(nearest_faces(m, m), np.arange(m.n_faces))
+def test_backproject_identity(pair):
+    m, lab = pair[1].mesh, pair[1].labels
+    assert np.array_equal(backproject(m, m, lab), lab)
 
 
 def test_boundary_distance_on_flat_grid():
@@ -89,7 +89,7 @@ def test_refine_full_resolution(pair):
     m, g = fine.mesh, fine.labels
     classes = np.unique(coarse.labels)
     p = simulate_probabilities(coarse.mesh, coarse.labels, classes, margin=3.0, noise=1.0, seed=1)
-    out = refine_full_resolution(coarse.mesh, coarse.labels, p, classes, m)
+    out = refine_full_resolution(m, mapped, backproject(coarse.mesh, m, p), classes)
     acc0, dcd0, _ = _scores(m, mapped, g)
     acc1, dcd1, _ = _scores(m, out, g)
     assert acc1 > acc0 + 0.01 and dcd1 < 0.5 * dcd0

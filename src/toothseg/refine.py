@@ -1,17 +1,17 @@
 """Full-resolution refinement (paper sections 4.5-4.6, Eq. 10-11 and appendix Eq. 16).
 
-1. :func:`nearest_faces`: ANN mapping of labels and probabilities from the simplified mesh to
-   the original one (each original face takes the values of the nearest simplified face centre).
-2. :func:`reoptimize_band`: Eq. 8 label optimisation again, only in a band around the boundaries,
+0. (before this module) :func:`toothseg.simplify.backproject`: the ANN mapping of labels and
+   probabilities from the simplified mesh to the original one (section 4.5).
+1. :func:`reoptimize_band`: Eq. 8 label optimisation again, only in a band around the boundaries,
    the rest held fixed.
-3. :func:`fuzzy_refine`: per tooth, the improved fuzzy clustering of Katz & Tal (paper ref. [10]):
+2. :func:`fuzzy_refine`: per tooth, the improved fuzzy clustering of Katz & Tal (paper ref. [10]):
    a binary min-cut inside a fuzzy region around the tooth's boundary with the capacities of
    Eq. 10-11, which prefer concave edges and, through the geodesic distance to the current
    boundary, stay near the network's boundary where geometry is featureless.
-4. :func:`smooth_boundaries`: per tooth, the shortest closed path of Eq. 16 in a narrow ring
+3. :func:`smooth_boundaries`: per tooth, the shortest closed path of Eq. 16 in a narrow ring
    around its boundary (appendix, Fig. 13).
 
-:func:`refine_full_resolution` runs the four. Geodesic distances are Dijkstra distances over
+:func:`refine_full_resolution` runs the three. Geodesic distances are Dijkstra distances over
 the face adjacency graph with centroid-to-centroid edge lengths (scipy.sparse.csgraph), from
 the midpoints of the boundary edges, limited to the band.
 """
@@ -21,14 +21,12 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
-from scipy.spatial import cKDTree
 
 from .graphcut import LabelOptimizer, min_cut
 from .mesh import Mesh
 
 __all__ = [
     "SIGMA",
-    "nearest_faces",
     "boundary_distance",
     "reoptimize_band",
     "angular_capacity",
@@ -41,12 +39,6 @@ SIGMA = 0.05  # Eq. 10
 INNER_SHARE = 0.6  # the fuzzy region reaches at most this share of a tooth's inradius inward
 ETA_CONVEX, ETA_CONCAVE = 0.05, 1.0  # Eq. 4 / Katz & Tal: angular distance weight
 SMOOTH_LAMBDA, TAU2, ETA = 0.02, np.pi / 6, 4.0  # Eq. 16
-
-
-def nearest_faces(source: Mesh, target: Mesh) -> np.ndarray:
-    """(F_target,) index of the ``source`` face whose centroid is nearest to each ``target`` face's
-    centroid (section 4.5's ANN mapping; the two meshes are in the same coordinates)."""
-    return cKDTree(source.face_centroids).query(target.face_centroids)[1]
 
 
 def _edge_lengths(mesh: Mesh) -> np.ndarray:
@@ -92,7 +84,7 @@ def reoptimize_band(
     """Eq. 8 on the faces within ``width`` mm of a boundary (section 4.5); the rest keep ``labels``.
 
     ``probs`` (F, C) over ``classes`` (C,) (e.g. from :func:`toothseg.teeth.fdi_probabilities`
-    mapped by :func:`nearest_faces`); every label must be one of ``classes``.
+    carried by :func:`toothseg.simplify.backproject`); every label must be one of ``classes``.
     """
     cls = np.asarray(classes)
     lab = np.asarray(labels)
@@ -323,25 +315,22 @@ def smooth_boundaries(
 
 
 def refine_full_resolution(
-    simplified: Mesh,
+    full: Mesh,
     labels: np.ndarray,
     probs: np.ndarray,
     classes: np.ndarray,
-    full: Mesh,
     lam: float = 20.0,
     band_width: float = 1.0,
     fuzzy_width: float = 2.0,
     rings: int = 1,
 ) -> np.ndarray:
-    """Labels of the ``full`` mesh from the labelled ``simplified`` one (sections 4.5-4.6).
+    """Refined labels of the ``full`` mesh (sections 4.5-4.6).
 
-    ``labels`` (F_s,) with values in ``classes``, ``probs`` (F_s, C) over ``classes``. ANN
-    mapping of both (:func:`nearest_faces`), Eq. 8 in a ``band_width`` band
+    ``labels`` (F,) with values in ``classes`` and ``probs`` (F, C) over ``classes``, both already
+    carried to ``full`` (:func:`toothseg.simplify.backproject`). Eq. 8 in a ``band_width`` band
     (:func:`reoptimize_band`), fuzzy clustering (:func:`fuzzy_refine`) and shortest-path
     smoothing (:func:`smooth_boundaries`).
     """
-    idx = nearest_faces(simplified, full)
-    lab = np.asarray(labels)[idx]
-    lab = reoptimize_band(full, lab, np.asarray(probs)[idx], classes, lam, band_width)
+    lab = reoptimize_band(full, np.asarray(labels), np.asarray(probs), classes, lam, band_width)
     lab = fuzzy_refine(full, lab, fuzzy_width)
     return smooth_boundaries(full, lab, rings)
