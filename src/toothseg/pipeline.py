@@ -1,0 +1,174 @@
+"""The whole trip of one scan (paper Fig. 1), wired once.
+
+``io.read → orient → regions → simplify → features → nets → graphcut (teeth/gingiva, then
+types) → teeth (instances, sticky split, FDI numbering) → simplify.backproject → refine``.
+:class:`Segmenter` holds the parameters; :meth:`Segmenter.segment` returns a
+:class:`Segmentation` whose labels are on the input's own faces, in the input's order.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .fdi import Jaw, fdi_from, left_sign
+from .features import compute_features
+from .graphcut import LabelOptimizer
+from .mesh import Mesh
+from .nets import NetBundle, load_model, predict_proba
+from .orient import Frame, canonical_frame, resolve_jaw
+from .refine import refine_full_resolution
+from .regions import rough_regions
+from .simplify import Simplifier, backproject
+from .teeth import fdi_probabilities, number_teeth
+
+__all__ = ["Segmentation", "Segmenter", "segment_file"]
+
+
+@dataclass
+class Segmentation:
+    """Result for one scan.
+
+    ``labels`` (F,) FDI per input face (0 = gingiva), ``confidence`` (F,) the probability of each
+    face's label, ``jaw``, the canonical ``frame``, ``stages`` (F,) labels after each stage on the
+    input faces (``cnn``, ``graphcut``, ``sticky``, ``refined``) and ``timings`` in seconds.
+    """
+
+    labels: np.ndarray
+    confidence: np.ndarray
+    jaw: Jaw
+    frame: Frame
+    n_simplified: int
+    stages: dict[str, np.ndarray] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def teeth(self) -> list[int]:
+        """FDI numbers found."""
+        return sorted(int(t) for t in np.unique(self.labels[self.labels > 0]))
+
+
+class Segmenter:
+    """Segment and number a dental scan.
+
+    Parameters
+    ----------
+    model : a :class:`toothseg.nets.NetBundle`, a model directory, or None for the bundled model.
+    target_faces : faces of the simplified mesh the networks see (None: the simplifier's default,
+        the resolution the bundled model was trained at); scans at or below it are not simplified.
+    simplify_mode : ``"boundary"`` (Section 4.1) or ``"uniform"``.
+    lam_teeth, lam_types : λ of Eq. 8 after the teeth/gingiva and the tooth-type networks.
+    refine : run the full-resolution refinement (Sections 4.5–4.6).
+    """
+
+    def __init__(
+        self,
+        model: NetBundle | str | Path | None = None,
+        target_faces: int | None = None,
+        simplify_mode: str = "boundary",
+        lam_teeth: float = 20.0,
+        lam_types: float = 100.0,
+        refine: bool = True,
+    ) -> None:
+        self.model = model
+        self.target_faces = target_faces
+        self.simplify_mode = simplify_mode
+        self.lam_teeth = lam_teeth
+        self.lam_types = lam_types
+        self.refine = refine
+
+    def _bundle(self) -> NetBundle:
+        if not isinstance(self.model, NetBundle):
+            self.model = load_model(self.model)
+        return self.model
+
+    def segment(
+        self,
+        mesh: Mesh,
+        jaw: str | None = "auto",
+        progress: Callable[[str], None] | None = None,
+    ) -> Segmentation:
+        """Labels for every face of ``mesh`` (any pose, millimetres). ``progress`` is called with
+        the name of each stage as it starts."""
+        marks: list[tuple[str, float]] = []
+
+        def step(name: str) -> None:
+            marks.append((name, time.perf_counter()))
+            if progress and name != "done":
+                progress(name)
+
+        step("orient")
+        frame = canonical_frame(mesh)
+        full = frame.apply(mesh)
+        jaw_ = resolve_jaw(full, jaw)
+
+        step("simplify")
+        simplifier = Simplifier(mode=self.simplify_mode, target_faces=self.target_faces)
+        simplified = full.n_faces > simplifier.target(full.n_faces)
+        codes = rough_regions(full).codes if simplified and self.simplify_mode == "boundary" else None
+        small = simplifier.simplify(full, codes) if simplified else full
+
+        step("features")
+        feats = compute_features(small)
+
+        step("networks")
+        p_teeth, p_type = predict_proba(self._bundle(), small, feats)
+        side = small.face_centroids[:, 0] * left_sign(jaw_) > 0
+        cnn = fdi_from(jaw_, side, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
+
+        step("graphcut")
+        teeth = LabelOptimizer(lam=self.lam_teeth).fit_predict(small, p_teeth) == 1
+        # tooth types on tooth faces only: gingiva is a fixed ninth label acting as the border
+        p9 = np.concatenate([np.zeros((small.n_faces, 1)), p_type], axis=1)
+        p9[~teeth] = np.eye(9)[0]
+        types = LabelOptimizer(lam=self.lam_types).fit_predict(small, p9, free=teeth)
+
+        step("numbering")
+        breadth = self._bundle().meta.get("breadth")
+        fdi_small = number_teeth(small, types, p_type, jaw_, _breadth(breadth))
+        classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
+
+        step("backproject")
+        to_full = (lambda v: backproject(small, full, v)) if simplified else (lambda v: v)
+        labels = to_full(fdi_small)
+        probs_full = to_full(probs)
+        stages = {"cnn": to_full(cnn), "graphcut": to_full(fdi_from(jaw_, side, types)), "sticky": labels}
+
+        if self.refine:
+            step("refine")
+            labels = refine_full_resolution(full, labels, probs_full, classes)
+            stages["refined"] = labels
+        conf = probs_full[np.arange(full.n_faces), np.searchsorted(classes, labels).clip(0, len(classes) - 1)]
+        step("done")
+        timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
+        return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings)
+
+
+def _breadth(stats: dict | None) -> dict[str, np.ndarray] | None:
+    """Per-jaw mean breadths from the model's metadata (JSON lists), or None for the defaults."""
+    return None if not stats else {k: np.asarray(v, dtype=np.float64) for k, v in stats.items()}
+
+
+def segment_file(
+    path: str | Path, out_dir: str | Path, segmenter: Segmenter, jaw: str | None = "auto",
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Segmentation, list[Path]]:
+    """Segment one scan file and write ``OUT_DIR/STEM.ply`` (the input's vertices and faces in
+    their order, face ``label`` = FDI, colours, ``confidence``) and ``OUT_DIR/STEM.json``
+    (Teeth3DS: per-vertex ``labels`` and ``instances``). Returns the result and the files."""
+    from .io import read_scan, write_ply, write_teeth3ds_json
+
+    p = Path(path)
+    scan = read_scan(p)
+    seg = segmenter.segment(scan.mesh, jaw, progress)
+    out = Path(out_dir)
+    stem = p.stem
+    written = [
+        write_ply(out / f"{stem}.ply", scan.mesh, seg.labels, seg.confidence),
+        write_teeth3ds_json(out / f"{stem}.json", scan.mesh, seg.labels, seg.jaw, scan.id_patient or stem.split("_")[0]),
+    ]
+    return seg, written
