@@ -8,7 +8,12 @@ from scipy.spatial.transform import Rotation
 
 from toothseg.fdi import is_left, tooth_type
 from toothseg.mesh import Mesh
-from toothseg.orient import Frame, JawDetector, canonical_frame, detect_jaw, jaw_features, largest_plane, left_sign
+from toothseg.cli import main
+from toothseg.errors import InputError
+from toothseg.io import write_ply
+from toothseg.orient import (
+    Frame, JawDetector, canonical_frame, detect_jaw, jaw_features, largest_plane, left_sign, resolve_jaw,
+)
 from toothseg.synth import make_arch
 
 
@@ -88,6 +93,24 @@ def test_detect_jaw_on_synthetic_arches(jaw, base):
         a = make_arch(jaw, n_faces=12000, seed=seed, base=base)
         moved = a.mesh.transformed(_pose(seed))
         assert detect_jaw(canonical_frame(moved).apply(moved)) == jaw
+
+
+def test_user_jaw_always_wins():
+    a = make_arch("upper", n_faces=8000, seed=13)
+    assert resolve_jaw(a.mesh, "auto") == "upper"
+    assert resolve_jaw(a.mesh, None) == "upper"
+    assert resolve_jaw(a.mesh, "lower") == "lower"
+    with pytest.raises(InputError):
+        resolve_jaw(a.mesh, "both")
+
+
+def test_cli_orient(tmp_path, capsys):
+    a = make_arch("lower", n_faces=8000, seed=14)
+    path = write_ply(tmp_path / "lower.ply", a.mesh.transformed(_pose(5)))
+    assert main(["orient", str(path)]) == 0
+    assert main(["orient", "--jaw", "upper", str(path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "\tlower (detected" in out[0] and "\tupper (given" in out[1]
 
 
 def test_left_sign():

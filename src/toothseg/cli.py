@@ -75,6 +75,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="also fit per-dimension mean/std on these inputs (give a training split) and save it (.npz)")
     f.set_defaults(func=_cmd_features)
 
+    # --- orient ---------------------------------------------------------------
+    o = sub.add_parser("orient", help="canonical frame (Sec. 4.1) and upper/lower of scans, one line each")
+    o.add_argument("inputs", nargs="+", type=Path, metavar="IN", help="mesh files (PLY, OBJ, STL, OFF)")
+    o.add_argument("--jaw", choices=("auto", "upper", "lower"), default="auto",
+                   help="auto (default) detects it from the geometry; a given jaw always wins")
+    o.set_defaults(func=_cmd_orient)
+
     return p
 
 
@@ -94,6 +101,21 @@ def _cmd_features(args: argparse.Namespace) -> int:
     if args.normalizer is not None and done:
         print(fit_files(done, args.out).save(args.normalizer))
     return 2 if failed else 0
+
+
+def _cmd_orient(args: argparse.Namespace) -> int:
+    from .io import read_mesh
+    from .orient import JawDetector, canonical_frame, resolve_jaw
+
+    for path in args.inputs:
+        mesh = read_mesh(path)
+        frame = canonical_frame(mesh)
+        canon = frame.apply(mesh)
+        jaw = resolve_jaw(canon, args.jaw)
+        how = "detected" if args.jaw == "auto" else "given"
+        rows = ";".join(" ".join(f"{v:.6g}" for v in row) for row in frame.matrix[:3])
+        print(f"{path}\t{frame.mode}\t{jaw} ({how}, P(upper)={JawDetector().proba_upper(canon):.3f})\t{rows}")
+    return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:

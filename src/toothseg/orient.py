@@ -42,10 +42,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from .errors import InputError
 from .fdi import Jaw, left_sign
 from .mesh import Mesh
 
-__all__ = ["Frame", "Orienter", "canonical_frame", "JawDetector", "detect_jaw", "left_sign", "largest_plane"]
+__all__ = [
+    "Frame", "Orienter", "canonical_frame", "JawDetector", "detect_jaw", "resolve_jaw", "jaw_features",
+    "left_sign", "largest_plane",
+]
 
 
 @dataclass(frozen=True)
@@ -413,3 +417,12 @@ class JawDetector:
 def detect_jaw(mesh_in_canonical_frame: Mesh) -> Jaw:
     """``"upper"`` or ``"lower"`` with the bundled :class:`JawDetector`."""
     return JawDetector().detect(mesh_in_canonical_frame)
+
+
+def resolve_jaw(mesh_in_canonical_frame: Mesh, jaw: str | None = "auto") -> Jaw:
+    """The jaw to use: the user's ``"upper"``/``"lower"`` always wins; ``"auto"`` or None detects it."""
+    if jaw in ("upper", "lower"):
+        return jaw
+    if jaw not in ("auto", None):
+        raise InputError(f"jaw must be 'auto', 'upper' or 'lower', not {jaw!r}")
+    return detect_jaw(mesh_in_canonical_frame)

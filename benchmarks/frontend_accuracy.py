@@ -1,0 +1,161 @@
+"""Front-end accuracy on the shared scans: canonical frame, jaw detection, rough regions.
+
+Run: ``nice .venv/bin/python benchmarks/frontend_accuracy.py [--poses 3] [--fit-jaw]``
+(reads ``../shared/data``; about 3 minutes on 2 cores).
+
+* Orientation: every scan is moved by ``--poses`` seeded random rigid motions (rotation uniform on
+  SO(3), translation up to ±100 mm); the frame found must put the patient's left teeth at
+  ``x · left_sign(jaw) > 0`` (2x at +x on upper jaws, 4x at +x on lower jaws: see
+  :mod:`toothseg.orient` on handedness), the incisors (types 1–2) anterior of the molars (types 6–8)
+  and the crowns above the gingiva. Labels are used only to check, never by the algorithm.
+* Jaw: the bundled :class:`JawDetector` on every scan (the scan's own jaw is never read by it);
+  with ``--fit-jaw`` also leave-one-patient-out refits and the coefficients of a fit on all scans.
+* Regions: area share of faces where the binary cut (teeth / gingiva) agrees with the labels,
+  for the defaults and for the paper's λ = 100 with Eq. 3 unremapped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from rich.progress import track
+
+from toothseg.data import find_shared_data, read_manifest
+from toothseg.fdi import is_left, tooth_type
+from toothseg.io import read_scan
+from toothseg.orient import JawDetector, canonical_frame, jaw_features, left_sign
+from toothseg.regions import RoughRegions
+
+
+def _random_pose(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    m = np.eye(4)
+    m[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    m[:3, 3] = rng.uniform(-100, 100, 3)
+    return m
+
+
+def _checks(c: np.ndarray, labels: np.ndarray, jaw: str) -> dict[str, bool]:
+    teeth = labels > 0
+    t = tooth_type(labels)
+    left, right = teeth & is_left(labels), teeth & ~is_left(labels)
+    return {
+        "left": bool(np.sign(c[left, 0].mean() - c[right, 0].mean()) == left_sign(jaw)),
+        "anterior": bool(c[teeth & (t <= 2), 1].mean() > c[t >= 6, 1].mean()),
+        "occlusal": bool(c[teeth, 2].mean() > c[~teeth, 2].mean()),
+    }
+
+
+def _label_axes(c: np.ndarray, labels: np.ndarray, jaw: str) -> tuple[np.ndarray, np.ndarray]:
+    """Occlusal and anterior axes from the labels alone: normal of the plane of the tooth
+    centroids (toward the crowns), and the mean left–right direction of same-type tooth pairs
+    turned by the jaw's handedness (z × x)."""
+    teeth = labels > 0
+    ids = np.unique(labels[teeth])
+    cents = np.array([c[labels == i].mean(axis=0) for i in ids])
+    z = np.linalg.svd(cents - cents.mean(axis=0))[2][2]
+    z = z if (c[teeth].mean(axis=0) - c[~teeth].mean(axis=0)) @ z > 0 else -z
+    pairs = []
+    for i in ids[is_left(ids)]:
+        mate = i - 10 if jaw == "upper" else i + 10  # the same tooth on the right
+        if mate in ids:
+            d = cents[ids == i][0] - cents[ids == mate][0]
+            d -= (d @ z) * z
+            pairs.append(d / np.linalg.norm(d))
+    x = np.mean(pairs, axis=0) * left_sign(jaw)
+    x -= (x @ z) * z
+    return z, np.cross(z, x / np.linalg.norm(x))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--poses", type=int, default=3, help="random rigid motions per scan")
+    ap.add_argument("--fit-jaw", action="store_true", help="leave-one-patient-out refits of the jaw detector")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    root = find_shared_data()
+    if root is None:
+        raise SystemExit("../shared/data not present")
+    entries = read_manifest(root)
+    rng = np.random.default_rng(args.seed)
+    detector = JawDetector()
+    default_rr, paper_rr = RoughRegions(), RoughRegions(lam=100.0, threshold=0.5)
+    failures, n_trials, feats, jaws, patients = [], 0, [], [], []
+    detected, agree_default, agree_paper = [], [], []
+    t_orient = t_jaw = t_regions = 0.0
+    z_err, y_err = [], []
+    for e in track(entries, description="shared scans"):
+        scan = read_scan(root / e.file)
+        for _ in range(args.poses):
+            moved = scan.mesh.transformed(_random_pose(rng))
+            t0 = time.perf_counter()
+            frame = canonical_frame(moved)
+            t_orient += time.perf_counter() - t0
+            cc = frame.apply(moved).face_centroids
+            ok = _checks(cc, scan.face_labels, e.jaw)
+            zl, yl = _label_axes(cc, scan.face_labels, e.jaw)
+            z_err.append(np.degrees(np.arccos(np.clip(zl[2], -1, 1))))
+            y_err.append(np.degrees(np.arccos(np.clip(yl[1] / np.linalg.norm(yl[:2]), -1, 1))))
+            n_trials += 1
+            if not all(ok.values()):
+                failures.append((e.file, [k for k, v in ok.items() if not v]))
+        mc = canonical_frame(moved).apply(moved)
+        t0 = time.perf_counter()
+        f = jaw_features(mc)
+        detected.append("upper" if detector.decision(f) > 0 else "lower")
+        t_jaw += time.perf_counter() - t0
+        feats.append(f)
+        jaws.append(e.jaw)
+        patients.append(e.patient)
+        area, gt = mc.face_areas, scan.face_labels > 0
+        t0 = time.perf_counter()
+        r = default_rr.fit_predict(mc)
+        t_regions += time.perf_counter() - t0
+        agree_default.append(area[r.teeth == gt].sum() / mc.area)
+        paper_rr.reference_faces = mc.n_faces  # λ = 100 per face at the scan's own resolution, as written
+        p = paper_rr.gingiva_cost(mc, r.sharp)
+        agree_paper.append(area[paper_rr.cut(mc, p) == gt].sum() / mc.area)
+    n = len(entries)
+    jaws_a, det_a = np.array(jaws), np.array(detected)
+    print(f"scans: {n}, poses per scan: {args.poses}")
+    print(f"orientation: {n_trials - len(failures)}/{n_trials} trials pass all checks "
+          f"({100 * (n_trials - len(failures)) / n_trials:.2f} %); failures: {failures or 'none'}")
+    for name, err in (("z (occlusal)", z_err), ("y (anterior, in the occlusal plane)", y_err)):
+        err = np.array(err)
+        print(f"  {name} vs label-derived axis: median {np.median(err):.1f}°, 95th pct {np.percentile(err, 95):.1f}°, max {err.max():.1f}°")
+    print(f"  mean time per frame {1000 * t_orient / n_trials:.0f} ms")
+    wrong = [e.file for e, d in zip(entries, detected) if d != e.jaw]
+    print(f"jaw (bundled detector): {(det_a == jaws_a).sum()}/{n} correct "
+          f"({100 * (det_a == jaws_a).mean():.2f} %); wrong: {wrong or 'none'}; {1000 * t_jaw / n:.0f} ms per scan")
+    for jaw in ("upper", "lower"):
+        k = jaws_a == jaw
+        print(f"  {jaw}: {(det_a[k] == jaw).sum()}/{k.sum()}")
+    if args.fit_jaw:
+        fa, pa = np.array(feats), np.array(patients)
+        out = np.empty(n, dtype=object)
+        for p in np.unique(pa):
+            tr = pa != p
+            d = JawDetector().fit(fa[tr], jaws_a[tr])
+            out[~tr] = np.where(d.decision(fa[~tr]) > 0, "upper", "lower")
+        lopo_wrong = [entries[i].file for i in np.flatnonzero(out != jaws_a)]
+        print(f"jaw, leave-one-patient-out refits: {(out == jaws_a).sum()}/{n} "
+              f"({100 * (out == jaws_a).mean():.2f} %); wrong: {lopo_wrong or 'none'}")
+        d = JawDetector().fit(fa, jaws_a)
+        np.set_printoptions(precision=4, suppress=True)
+        print(f"  fit on all: mean={d.mean}, scale={d.scale}, weights={d.weights}, bias={d.bias:.4f}")
+    for name, ag in (("defaults (lam=3 @16k, threshold 0.75)", agree_default), ("paper (lam=100, threshold 0.5)", agree_paper)):
+        a = np.array(ag)
+        print(f"regions {name}: teeth/gingiva area agreement mean {a.mean():.3f}, median {np.median(a):.3f}, "
+              f"5th pct {np.percentile(a, 5):.3f}, min {a.min():.3f} ({entries[int(a.argmin())].file})")
+    print(f"  mean time per scan (defaults) {1000 * t_regions / n:.0f} ms")
+
+
+if __name__ == "__main__":
+    main()
