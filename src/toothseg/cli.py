@@ -58,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--out", type=Path, required=True, help="model directory to write (checkpoints, weights, meta.json)")
     t.add_argument("--variant", default="two-level", help="two-level (default), guo, guo-coord, wlf or nn")
     t.add_argument("--epochs", type=int, default=None, help="maximum epochs per network (default: per task)")
-    t.add_argument("--faces-per-scan", type=int, default=2000, help="faces drawn per training scan and epoch")
+    t.add_argument("--faces-per-scan", type=int, default=1500, help="faces drawn per training scan and epoch")
     t.add_argument("--cache", type=Path, default=None,
                    help="feature cache folder (default: $TOOTHSEG_FEATURE_CACHE, else ~/.cache/toothseg/features)")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoints in --out")

@@ -25,26 +25,31 @@ __all__ = ["evaluate_sets", "summarize"]
 METRICS = ("teeth", "type", "fdi")
 
 
-def evaluate_sets(bundle: NetBundle, sets: Sequence[FaceSet]) -> list[dict]:
-    """One dict per scan: name, source, n_faces, the three accuracies and the network seconds."""
+def evaluate_sets(bundle: NetBundle, sets: Sequence[FaceSet], max_faces: int | None = None, seed: int = 0) -> list[dict]:
+    """One dict per scan: name, source, faces evaluated, the three accuracies and the network
+    seconds per face. ``max_faces``: evaluate a uniform random subset of that many faces per
+    scan (area-weighted as Eq. 12, so an unbiased estimate of the full-scan accuracy)."""
     rows = []
-    for s in sets:
+    for i, s in enumerate(sets):
+        sel = np.arange(len(s.labels))
+        if max_faces is not None and len(sel) > max_faces:
+            sel = np.sort(np.random.default_rng([seed, i]).choice(len(sel), size=max_faces, replace=False))
+        lab, areas, x = s.labels[sel], s.areas[sel], s.x[sel]
         t0 = time.perf_counter()
-        probs = bundle.probabilities(s.feats, normalized=True)
+        probs = bundle.probabilities(s.feats[sel], normalized=True)
         seconds = time.perf_counter() - t0
         p_teeth, p_type = teeth_type_probabilities(probs)
-        lab = s.labels
         tooth = lab > 0
         if "fdi17" in probs:
             fdi = TASKS["fdi17"].to_fdi(probs["fdi17"].argmax(1), s.jaw)
         else:
-            left = s.x * left_sign(s.jaw) > 0
+            left = x * left_sign(s.jaw) > 0
             fdi = fdi_from(s.jaw, left, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
         rows.append({
-            "name": s.name, "source": s.source, "n_faces": int(len(lab)), "seconds": seconds,
-            "teeth": area_accuracy(p_teeth.argmax(1), tooth.astype(np.int64), s.areas),
-            "type": area_accuracy(p_type.argmax(1)[tooth] + 1, tooth_type(lab[tooth]), s.areas[tooth]),
-            "fdi": area_accuracy(fdi, lab, s.areas),
+            "name": s.name, "source": s.source, "faces": int(len(sel)), "seconds_per_face": seconds / len(sel),
+            "teeth": area_accuracy(p_teeth.argmax(1), tooth.astype(np.int64), areas),
+            "type": area_accuracy(p_type.argmax(1)[tooth] + 1, tooth_type(lab[tooth]), areas[tooth]),
+            "fdi": area_accuracy(fdi, lab, areas),
         })
     return rows
 

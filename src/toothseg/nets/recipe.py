@@ -34,7 +34,7 @@ from .evaluate import evaluate_sets, summarize
 from .predict import NetBundle, save_model
 from .train import FaceSet, Trainer
 
-__all__ = ["Variant", "VARIANTS", "default_cache_dir", "load_sets", "train_variant"]
+__all__ = ["Variant", "VARIANTS", "default_cache_dir", "load_sets", "prepare", "train_variant"]
 
 
 @dataclass(frozen=True)
@@ -58,8 +58,10 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in (
 )}
 
 #: default epochs per task (early stopping may end sooner) and faces drawn per scan and epoch
-EPOCHS = {"teeth": 5, "type": 6, "fdi17": 6}
-FACES_PER_SCAN = 2000
+EPOCHS = {"teeth": 3, "type": 8, "fdi17": 4}
+FACES_PER_SCAN = 1500
+#: faces per val scan for the accuracy written to meta.json (a uniform sample, area-weighted)
+EVAL_FACES = 4000
 #: faces per scan used to fit the normaliser
 NORMALIZER_FACES = 4000
 
@@ -109,6 +111,19 @@ def _git_commit() -> str | None:
     return out.stdout.strip() or None if out.returncode == 0 else None
 
 
+def prepare(
+    data: str | Path, cache_dir: str | Path | None = None, seed: int = 0,
+    normalizer: FeatureNormalizer | None = None, progress: bool = True,
+) -> tuple[FeatureNormalizer, list[FaceSet], list[FaceSet]]:
+    """The normaliser (fitted on the train split unless given) and the train and val sets."""
+    root = Path(data)
+    cache = FeatureCache(cache_dir if cache_dir is not None else default_cache_dir())
+    if normalizer is None:
+        normalizer = _fit_normalizer(root, cache, seed)
+    train, val = (load_sets(root, s, cache, normalizer, progress) for s in ("train", "val"))
+    return normalizer, train, val
+
+
 def train_variant(
     data: str | Path,
     out: str | Path,
@@ -121,26 +136,26 @@ def train_variant(
     log: Callable[[str], None] = print,
     progress: bool = True,
     command: str | None = None,
+    prepared: tuple[FeatureNormalizer, list[FaceSet], list[FaceSet]] | None = None,
+    eval_faces: int | None = EVAL_FACES,
 ) -> NetBundle:
     """Train ``variant`` on the manifest's train split of ``data``, select on its val split,
     write the model directory ``out`` (with checkpoints, resumable) and return the model.
     ``epochs`` overrides the per-task defaults (:data:`EPOCHS`); ``command`` (the command line
-    that ran this) goes into ``meta.json``."""
+    that ran this) goes into ``meta.json``; ``prepared`` reuses the output of :func:`prepare`;
+    ``eval_faces`` faces per val scan for the final accuracy (None: all)."""
     v = VARIANTS[variant]
-    root, out = Path(data), Path(out)
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cache = FeatureCache(cache_dir if cache_dir is not None else default_cache_dir())
     t_start = time.perf_counter()
-
     norm_file = out / "normalizer.npz"
-    if resume and norm_file.is_file():
-        normalizer = FeatureNormalizer.load(norm_file)
-    else:
-        normalizer = _fit_normalizer(root, cache, seed)
-        normalizer.save(norm_file)
-    train, val = (load_sets(root, s, cache, normalizer, progress) for s in ("train", "val"))
-    log(f"{variant}: {len(train)} train scans, {len(val)} val scans, features loaded in "
-        f"{time.perf_counter() - t_start:.0f}s")
+    if prepared is None:
+        given = FeatureNormalizer.load(norm_file) if resume and norm_file.is_file() else None
+        prepared = prepare(data, cache_dir, seed, given, progress)
+        log(f"{variant}: {len(prepared[1])} train scans, {len(prepared[2])} val scans, features loaded in "
+            f"{time.perf_counter() - t_start:.0f}s")
+    normalizer, train, val = prepared
+    normalizer.save(norm_file)
 
     coords = coord_columns()
     augment = FeatureAugmenter(normalizer)
@@ -157,14 +172,15 @@ def train_variant(
                           "train_seconds": trainer.train_seconds_, "history": trainer.history_}
 
     bundle = NetBundle(variant, nets, normalizer)
-    rows = evaluate_sets(bundle, val)
+    rows = evaluate_sets(bundle, val, max_faces=eval_faces, seed=seed)
     bundle.meta = {
         "training_command": command,
         "git_commit": _git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
         "train_scans": len(train), "val_scans": len(val), "faces_per_scan": faces_per_scan,
         "training": training, "total_seconds": time.perf_counter() - t_start,
+        "val_eval_faces_per_scan": eval_faces,
         "val": summarize(rows),
-        "val_network_seconds_per_scan": float(np.mean([r["seconds"] for r in rows])),
+        "network_seconds_per_16k_faces": 16000 * float(np.mean([r["seconds_per_face"] for r in rows])),
     }
     save_model(bundle, out)
     for src, m in bundle.meta["val"].items():
