@@ -134,7 +134,7 @@ def test_resolution_near_invariance(torus: Mesh, torus_feats: np.ndarray):
     fine = bumpy_torus(113, 37)  # the same surface, 2x faces (8362)
     f2 = compute_features(fine)
     _, nearest = cKDTree(fine.face_centroids).query(torus.face_centroids)
-    # measured: CUR 0.07, PCA 0.14, SC 0.12, AGD 0.12, SDF 0.09, DMS 0.12, SI 0.09, COORD 0.01
+    # measured (benchmarks/features.py): CUR 0.08, PCA 0.16, SC 0.13, AGD 0.12, SDF 0.09, DMS 0.12, SI 0.09, COORD 0.01
     for name, sl in block_slices().items():
         assert _block_error(torus_feats, f2[nearest], sl) < 0.25, name
 

@@ -99,7 +99,8 @@ def compute_files(
     workers = max(1, min(int(workers), len(names) or 1))
     threads = max(1, (os.cpu_count() or 1) // workers)
     results: dict[str, FileResult] = {}
-    columns = (TextColumn("features"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.description}"))
+    columns = (TextColumn("features"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("{task.description}"))
     # spawn, not fork: numba's OpenMP threads may already run in this process
     ctx = multiprocessing.get_context("spawn")
     with Progress(*columns, disable=not progress) as bar, ProcessPoolExecutor(

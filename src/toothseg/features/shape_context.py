@@ -4,12 +4,12 @@ Kalogerakis et al. 2010 (via Guo et al. 2015; Xu et al. 2018, Sec. 4.2) histogra
 face, the surrounding surface by distance and by the angle between normals. Here, for face
 ``i`` and every surface sample ``j`` (:mod:`toothseg.features._local`) within a ball of radius
 ``R`` (Euclidean distance ``d = |c_j - c_i|`` instead of geodesic, which is close at these radii
-and much cheaper; samples at the query point itself are skipped), the sample area ``a_j`` is added to a 5 x 6 histogram bin (distance bin, angle bin), for three
-rotation-invariant angles:
+and much cheaper; samples at the query point itself are skipped), the sample area ``a_j`` is
+added to a 5 x 6 histogram (distance bin, angle bin), for three rotation-invariant angles:
 
 - ``normal``: angle(n_i, n_j), how much the surface turns;
 - ``elev_i``: angle(n_i, c_j - c_i), where the neighbour lies relative to face i's tangent
-  plane (above = convex side... below = concave);
+  plane (below 90 deg: on the side the normal points to, as around a concave crease);
 - ``elev_j``: angle(n_j, c_j - c_i), the same seen from the neighbour.
 
 Scales ``RADII_MM`` = 3, 6, 9 mm. Distance bins are equal-area rings, edges ``R sqrt(k/5)``
@@ -18,8 +18,8 @@ scales are unions of the 1.8 mm^2-wide ``d^2`` rings of the 3 mm scale, so one p
 all. Angle bins are 6 uniform bins over [0, pi], filled softly (linearly between bin centres):
 a neighbour exactly on an edge, e.g. in the tangent plane (``elev = 90 deg``, a bin edge),
 splits its area evenly instead of falling on one side by rounding, so the histograms are
-continuous in the geometry. Each (angle, scale) histogram is divided by the total area inside its ball, so it sums to 1
-(0 for an isolated face). Order: angle-kind-major, then scale, then distance, angle fastest:
+continuous in the geometry. Each (angle, scale) histogram is divided by the total area inside
+its ball, so it sums to 1 (0 for an isolated face). Order: angle-kind-major, then scale, then distance, angle fastest:
 column ``90*k + 30*s + 6*b + t``.
 """
 

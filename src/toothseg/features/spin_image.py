@@ -1,8 +1,8 @@
 """SI block (100 dims): a 10 x 10 spin image per face (Johnson & Hebert 1999).
 
 Used by Kalogerakis et al. 2010 and Guo et al. 2015 (kept by Xu et al. 2018, Sec. 4.2). For face
-``i`` each surface sample ``j`` (:mod:`toothseg.features._local`) has cylindrical coordinates about the axis ``(c_i, n_i)``:
-height ``beta = n_i . (c_j - c_i)`` and radius ``alpha = sqrt(|c_j - c_i|^2 - beta^2)`` (mm).
+``i`` each surface sample ``j`` (:mod:`toothseg.features._local`) has cylindrical coordinates
+about the axis ``(c_i, n_i)``: height ``beta = n_i . (c_j - c_i)`` and radius ``alpha = sqrt(|c_j - c_i|^2 - beta^2)`` (mm).
 Support: ``alpha < R`` and ``|beta| < R`` with ``R = RADIUS_MM`` = 6 mm; 10 alpha bins of
 0.6 mm and 10 beta bins of 1.2 mm. The sample area ``a_j`` is splatted bilinearly between bin
 centres (smoother than nearest-bin counting, so nearly resolution independent) and the image
