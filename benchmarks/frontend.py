@@ -66,7 +66,7 @@ def _pymeshlab(mesh: Mesh, target: int, q: np.ndarray | None, selected: np.ndarr
         ms.compute_selection_by_condition_per_face(condselect="fq > 0.5")
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=target, qualityweight=True, preserveboundary=True, preservetopology=True,
-        optimalplacement=True, autoclean=True, selected=selected is not None,
+        preservenormal=True, optimalplacement=True, planarquadric=True, autoclean=True, selected=selected is not None,
     )
     out = ms.current_mesh()
     return Mesh(out.vertex_matrix(), out.face_matrix())
@@ -112,14 +112,15 @@ def simplification(name: str, m: Mesh, labels: np.ndarray, target: int) -> None:
         "raw weights 1/20/500 as quality": lambda: _pymeshlab(m, target, vw),
         "band kept out (gingiva+teeth selected), q as above": lambda: _pymeshlab(m, target, quality_from_weights(vw), codes != BOUNDARY),
     }
-    print("\n| variant | faces after | density gingiva | teeth | band (faces/mm²) | band / gingiva | teeth / gingiva | time |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| variant | faces after | area after / before | density gingiva | teeth | band (faces/mm²) | band / gingiva | teeth / gingiva | time |")
+    print("|---|---|---|---|---|---|---|---|---|")
     simplified = {}
     for name, fn in variants.items():
         s, t = _timed(fn)
         rc = backproject(m, s, codes)
         d = [(rc == k).sum() / s.face_areas[rc == k].sum() for k in (GINGIVA, TEETH, BOUNDARY)]
-        print(f"| {name} | {s.n_faces:,} | {d[0]:.2f} | {d[1]:.2f} | {d[2]:.2f} | {d[2] / d[0]:.1f} | {d[1] / d[0]:.1f} | {t:.1f} s |", flush=True)
+        print(f"| {name} | {s.n_faces:,} | {s.area / m.area:.3f} | {d[0]:.2f} | {d[1]:.2f} | {d[2]:.2f} | {d[2] / d[0]:.1f} "
+              f"| {d[1] / d[0]:.1f} | {t:.1f} s |", flush=True)
         simplified[name] = s
     print("\n| mode | k | area accuracy of the round trip |")
     print("|---|---|---|")

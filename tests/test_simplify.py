@@ -34,6 +34,28 @@ def test_hits_target_face_count(simplified):
         assert abs(s.n_faces - 8000) <= 8, mode
 
 
+def test_keeps_the_surface(arch, simplified):
+    a, _ = arch
+    for mode, s in simplified.items():
+        assert abs(s.area / a.mesh.area - 1) < 0.01, mode
+        # faces keep the orientation of the surface they replace (no folds)
+        near = backproject(a.mesh, s, np.arange(a.mesh.n_faces))
+        agree = np.einsum("ij,ij->i", s.face_normals, a.mesh.face_normals[near]) > 0
+        assert s.face_areas[agree].sum() / s.area > 0.99, mode
+
+
+def test_flat_subdivided_patches_do_not_fold():
+    # exactly flat, finely subdivided regions once collapsed into folded faces of 100s of mm²
+    import trimesh
+
+    a = make_arch("lower", n_faces=5000, seed=3)
+    v, f = trimesh.remesh.subdivide(*trimesh.remesh.subdivide(a.mesh.vertices, a.mesh.faces))
+    m = Mesh(v, f)
+    s = Simplifier("uniform", target_faces=8000).simplify(m)
+    assert abs(s.area / m.area - 1) < 0.01
+    assert s.face_areas.max() < 20 * a.mesh.face_areas.max()
+
+
 def test_boundary_band_keeps_five_times_gingiva_density(arch, simplified):
     a, codes = arch
     d = _density(a.mesh, codes, simplified["boundary"])

@@ -115,7 +115,9 @@ class Simplifier:
             qualityweight=weighted,
             preserveboundary=self.preserve_border,
             preservetopology=True,
+            preservenormal=True,
             optimalplacement=True,
+            planarquadric=True,  # without it flat patches can collapse into folded faces of 100s of mm²
             autoclean=True,
         )
         out = ms.current_mesh()
