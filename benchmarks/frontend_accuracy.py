@@ -74,16 +74,40 @@ def _label_axes(c: np.ndarray, labels: np.ndarray, jaw: str) -> tuple[np.ndarray
     return z, np.cross(z, x / np.linalg.norm(x))
 
 
+def _sweep(root, entries) -> None:
+    """Agreement of the regions cut over a grid of Eq. 3 thresholds and λ (at 16k faces)."""
+    thresholds, lams = (0.5, 0.65, 0.7, 0.75, 0.8), (0.0, 3.0, 5.0, 10.0, 28.0, 100.0)
+    acc = np.zeros((len(entries), len(thresholds), len(lams)))
+    for i, e in enumerate(track(entries, description="regions sweep")):
+        scan = read_scan(root / e.file)
+        mc = canonical_frame(scan.mesh).apply(scan.mesh)
+        gt, area = scan.face_labels > 0, mc.face_areas
+        sharp = RoughRegions().fit_predict(mc).sharp
+        for j, t in enumerate(thresholds):
+            for k, lam in enumerate(lams):
+                rr = RoughRegions(threshold=t, lam=lam)
+                acc[i, j, k] = area[rr.cut(mc, rr.gingiva_cost(mc, sharp)) == gt].sum() / mc.area
+    print("| threshold \\ λ at 16k faces | " + " | ".join(f"{lam:g}" for lam in lams) + " |")
+    print("|---" * (len(lams) + 1) + "|")
+    for j, t in enumerate(thresholds):
+        cells = [f"{acc[:, j, k].mean():.3f} / {np.percentile(acc[:, j, k], 5):.3f} / {acc[:, j, k].min():.3f}" for k in range(len(lams))]
+        print(f"| {t:g} | " + " | ".join(cells) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=3, help="random rigid motions per scan")
     ap.add_argument("--fit-jaw", action="store_true", help="leave-one-patient-out refits of the jaw detector")
+    ap.add_argument("--sweep", action="store_true",
+                    help="only the regions grid: threshold x lambda, mean / 5th percentile / min agreement")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     root = find_shared_data()
     if root is None:
         raise SystemExit("../shared/data not present")
     entries = read_manifest(root)
+    if args.sweep:
+        return _sweep(root, entries)
     rng = np.random.default_rng(args.seed)
     detector = JawDetector()
     default_rr, paper_rr = RoughRegions(), RoughRegions(lam=100.0, threshold=0.5)
