@@ -194,7 +194,7 @@ class Orienter:
     def frame(self, mesh: Mesh) -> Frame:
         """The canonical :class:`Frame` of ``mesh`` (which is not changed)."""
         if mesh.n_faces < 4 or mesh.area <= 0:
-            raise ValueError("mesh too small to orient")
+            raise InputError("mesh too small to orient")
         c, a = mesh.face_centroids, mesh.face_areas
         z, mode = self._occlusal_axis(mesh)
         mu = (a @ c) / a.sum()
@@ -255,15 +255,15 @@ class Orienter:
         b = np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
         occupied = np.bincount(b, weights=w, minlength=nb) > 0.002 * w.sum()
         if occupied.all():
-            raise ValueError("no arch opening: the crown layer surrounds its centre in every direction")
+            raise InputError("no dental arch found: the crown layer surrounds its centre in every direction")
         # widest circular run of empty bins
         start = int(np.argmax(occupied))  # an occupied bin: runs never wrap past it
         ring = np.roll(~occupied, -start)
         edges = np.diff(np.concatenate([[0], ring.astype(np.int8), [0]]))
         s, e = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
         k = int(np.argmax(e - s))
-        mid = (start + 0.5 * (s[k] + e[k])) % nb
-        theta = -np.pi + mid * 2 * np.pi / nb + np.pi  # opposite the gap
+        gap_mid = -np.pi + (start + 0.5 * (s[k] + e[k])) * 2 * np.pi / nb
+        theta = gap_mid + np.pi  # opposite the gap
         thetas = theta + np.radians(np.arange(-self.search_deg, self.search_deg + 0.5, 1.0))
         sw = np.sqrt(w)
         res = np.empty(len(thetas))
