@@ -9,7 +9,9 @@ Run: ``nice .venv/bin/python benchmarks/frontend_accuracy.py [--poses 3] [--fit-
   :mod:`toothseg.orient` on handedness), the incisors (types 1–2) anterior of the molars (types 6–8)
   and the crowns above the gingiva. Labels are used only to check, never by the algorithm.
 * Jaw: the bundled :class:`JawDetector` on every scan (the scan's own jaw is never read by it);
-  with ``--fit-jaw`` also leave-one-patient-out refits and the coefficients of a fit on all scans.
+  with ``--fit-jaw`` also a fit on the manifest's train split only (its coefficients are the
+  bundled defaults), scored on train (in-sample), val and test (held out), per source, and
+  leave-one-patient-out refits over all scans. Features are taken in the canonical frame.
 * Regions: area share of faces where the binary cut (teeth / gingiva) agrees with the labels,
   for the defaults and for the paper's λ = 100 with Eq. 3 unremapped.
 """
@@ -97,7 +99,8 @@ def _sweep(root, entries) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=3, help="random rigid motions per scan")
-    ap.add_argument("--fit-jaw", action="store_true", help="leave-one-patient-out refits of the jaw detector")
+    ap.add_argument("--fit-jaw", action="store_true",
+                    help="fit the jaw detector on the train split (val/test held out); leave-one-patient-out refits")
     ap.add_argument("--sweep", action="store_true",
                     help="only the regions grid: threshold x lambda, mean / 5th percentile / min agreement")
     ap.add_argument("--seed", type=int, default=0)
@@ -163,6 +166,25 @@ def main() -> None:
         print(f"  {jaw}: {(det_a[k] == jaw).sum()}/{k.sum()}")
     if args.fit_jaw:
         fa, pa = np.array(feats), np.array(patients)
+        splits, sources = np.array([e.split for e in entries]), np.array([e.source for e in entries])
+        train = splits == "train"
+        d = JawDetector().fit(fa[train], jaws_a[train])
+        np.set_printoptions(precision=4, suppress=True)
+        print(f"jaw, fit on the train split ({train.sum()} scans): mean={d.mean}, scale={d.scale}, "
+              f"weights={d.weights}, bias={d.bias:.4f}")
+        logit = d.decision(fa)
+        pred = np.where(logit > 0, "upper", "lower")
+        for split, kind in (("train", "in-sample"), ("val", "held out"), ("test", "held out")):
+            k = splits == split
+            per_source = ", ".join(
+                f"{s} {(pred[k & (sources == s)] == jaws_a[k & (sources == s)]).sum()}/{(k & (sources == s)).sum()}"
+                for s in np.unique(sources[k])
+            )
+            wrong_k = [entries[i].file for i in np.flatnonzero(k & (pred != jaws_a))]
+            closest = np.flatnonzero(k)[np.argmin(np.abs(logit[k]))]
+            print(f"  {split} ({kind}): {(pred[k] == jaws_a[k]).sum()}/{k.sum()} "
+                  f"({100 * (pred[k] == jaws_a[k]).mean():.2f} %) [{per_source}]; wrong: {wrong_k or 'none'}; "
+                  f"smallest |logit| {abs(logit[closest]):.2f} ({entries[closest].file})")
         out = np.empty(n, dtype=object)
         for p in np.unique(pa):
             tr = pa != p
@@ -171,9 +193,6 @@ def main() -> None:
         lopo_wrong = [entries[i].file for i in np.flatnonzero(out != jaws_a)]
         print(f"jaw, leave-one-patient-out refits: {(out == jaws_a).sum()}/{n} "
               f"({100 * (out == jaws_a).mean():.2f} %); wrong: {lopo_wrong or 'none'}")
-        d = JawDetector().fit(fa, jaws_a)
-        np.set_printoptions(precision=4, suppress=True)
-        print(f"  fit on all: mean={d.mean}, scale={d.scale}, weights={d.weights}, bias={d.bias:.4f}")
     for name, ag in (("defaults (lam=3 @16k, threshold 0.75)", agree_default), ("paper (lam=100, threshold 0.5)", agree_paper)):
         a = np.array(ag)
         print(f"regions {name}: teeth/gingiva area agreement mean {a.mean():.3f}, median {np.median(a):.3f}, "

@@ -359,9 +359,10 @@ class JawDetector:
     """Upper or lower from geometry: logistic regression on :func:`jaw_features`.
 
     The four cues are anatomical (palate coverage, curve of Wilson, anterior palate, curve of
-    Spee); their standardisation and weights are model parameters. The defaults were fitted by
-    ``benchmarks/frontend_accuracy.py --fit-jaw`` on the 202 shared scans (leave-one-patient-out
-    accuracy and the in-sample figure are in docs/RESULTS.md, "Front-end").
+    Spee); their standardisation and weights are model parameters. The defaults were fitted on the
+    train split (130 of the 202 shared scans; val and test held out) by
+    ``benchmarks/frontend_accuracy.py --fit-jaw``; the train, val, test and leave-one-patient-out
+    accuracies are in docs/RESULTS.md, "Front-end".
 
     Parameters
     ----------
@@ -372,10 +373,10 @@ class JawDetector:
 
     def __init__(
         self,
-        mean: tuple[float, ...] = (0.7406, 0.1312, 11.7779, 0.7374),
-        scale: tuple[float, ...] = (0.1867, 1.2250, 4.4737, 1.3576),
-        weights: tuple[float, ...] = (2.0143, -1.8775, 1.5423, -0.9051),
-        bias: float = 0.4103,
+        mean: tuple[float, ...] = (0.7440, 0.0979, 11.6030, 0.7725),
+        scale: tuple[float, ...] = (0.1845, 1.2242, 4.0637, 1.1928),
+        weights: tuple[float, ...] = (1.7326, -1.8342, 1.2660, -0.7155),
+        bias: float = 0.3800,
         l2: float = 1.0,
     ) -> None:
         self.mean = np.asarray(mean, dtype=np.float64)
