@@ -58,7 +58,7 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in (
 )}
 
 #: default epochs per task (early stopping may end sooner) and faces drawn per scan and epoch
-EPOCHS = {"teeth": 3, "type": 8, "fdi17": 4}
+EPOCHS = {"teeth": 6, "type": 8, "fdi17": 4}
 FACES_PER_SCAN = 1500
 #: faces per val scan for the accuracy written to meta.json (a uniform sample, area-weighted)
 EVAL_FACES = 4000
