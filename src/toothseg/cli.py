@@ -20,7 +20,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     # --- demo -----------------------------------------------------------------
-    d = sub.add_parser("demo", help="generate a synthetic arch, write its labelled PLY and a picture")
+    d = sub.add_parser("demo", help="segment a synthetic arch end to end: labelled PLY, JSON, pictures, scores")
     d.add_argument("--out", type=Path, default=Path("demo_out"))
     d.set_defaults(func=_cmd_demo)
 
@@ -82,7 +82,44 @@ def _parser() -> argparse.ArgumentParser:
                    help="auto (default) detects it from the geometry; a given jaw always wins")
     o.set_defaults(func=_cmd_orient)
 
+    # --- segment --------------------------------------------------------------
+    s = sub.add_parser("segment", help="label every face of scans as gingiva or an FDI tooth; writes PLY + Teeth3DS JSON")
+    s.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="scans (STL, OBJ, PLY, OFF)")
+    s.add_argument("-o", "--out", type=Path, required=True, help="output folder: STEM.ply and STEM.json per input")
+    s.add_argument("--jaw", choices=("auto", "upper", "lower"), default="auto",
+                   help="auto (default) detects it from the geometry; a given jaw always wins")
+    s.add_argument("--model", type=Path, default=None, help="model directory (default: the bundled model)")
+    s.set_defaults(func=_cmd_segment)
+
     return p
+
+
+def _cmd_segment(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from .pipeline import Segmenter, segment_file
+
+    segmenter = Segmenter(model=args.model)
+    failed = 0
+    with Progress(console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task("segment", total=len(args.inputs))
+        for path in args.inputs:
+            def show(stage: str, name: str = path.name) -> None:
+                bar.update(task, description=f"{name}: {stage}")
+
+            try:
+                seg, written = segment_file(path, args.out, segmenter, args.jaw, show)
+            except InputError as e:
+                failed += 1
+                bar.console.print(f"toothseg: error: {e}", style="red", highlight=False, soft_wrap=True)
+                bar.advance(task)
+                continue
+            bar.advance(task)
+            secs = sum(seg.timings.values())
+            print(f"{path}: {seg.jaw} jaw, teeth {' '.join(map(str, seg.teeth))} "
+                  f"({secs:.1f} s) -> {', '.join(map(str, written))}", flush=True)
+    return 2 if failed else 0
 
 
 def _cmd_features(args: argparse.Namespace) -> int:
@@ -121,8 +158,11 @@ def _cmd_orient(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    for path in run_demo(args.out):
+    paths, scores = run_demo(args.out)
+    for path in paths:
         print(path)
+    print(f"area accuracy {scores['accuracy']:.4f}, teeth/gingiva {scores['teeth_gingiva_accuracy']:.4f}, "
+          f"FDI identification {scores['identification_rate']:.4f}, DCD {scores['dcd_mean']:.3f} mm")
     return 0
 
 
@@ -197,6 +237,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("toothseg: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `toothseg evaluate --json | head`
+        sys.stderr.close()
+        return 141
 
 
 if __name__ == "__main__":

@@ -1,22 +1,34 @@
-"""``toothseg demo``: a synthetic upper arch written as a labelled PLY plus an occlusal picture."""
+"""``toothseg demo``: segment a synthetic arch end to end and show the result.
+
+A procedural upper arch is written as a plain scan (``demo_out/demo_upper_scan.ply``, no labels),
+segmented by the bundled model like any user's file (``demo_upper_scan.ply`` + ``.json`` in
+``demo_out/segmented/``), pictured (``demo_upper_segmented.png``, beside the ground truth's
+``demo_upper_truth.png``) and scored against the generator's exact labels.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from .io import write_ply
+from .metrics import evaluate
+from .pipeline import Segmenter, segment_file
 from .render import render_occlusal
 from .synth import make_arch
 
 __all__ = ["run_demo"]
 
 
-def run_demo(out_dir: Path) -> list[Path]:
-    """Generate a synthetic upper arch (~30k faces, seed 0); write ``demo_upper.ply`` (face
-    labels) and ``demo_upper.png`` into ``out_dir``, both atomically. Returns the written paths."""
+def run_demo(out_dir: Path, n_faces: int = 30000, seed: int = 0) -> tuple[list[Path], dict]:
+    """Write, segment, picture and score a synthetic upper arch; returns the files and the scores."""
     out = Path(out_dir)
-    arch = make_arch("upper", n_faces=30000, seed=0)
-    ply = write_ply(out / "demo_upper.ply", arch.mesh, arch.labels)
-    png = render_occlusal(arch.mesh, arch.labels, out / "demo_upper.png",
-                          title=f"synthetic upper arch, seed 0, {arch.mesh.n_faces} faces")
-    return [ply, png]
+    arch = make_arch("upper", n_faces=n_faces, seed=seed)
+    scan = write_ply(out / "demo_upper_scan.ply", arch.mesh)
+    seg, written = segment_file(scan, out / "segmented", Segmenter())
+    scores = evaluate(arch.mesh, seg.labels, arch.labels)
+    title = f"toothseg on a synthetic upper arch ({arch.mesh.n_faces} faces): {scores['accuracy']:.1%} area accuracy"
+    pictures = [
+        render_occlusal(arch.mesh, seg.labels, out / "demo_upper_segmented.png", title=title),
+        render_occlusal(arch.mesh, arch.labels, out / "demo_upper_truth.png", title="ground truth"),
+    ]
+    return [scan, *written, *pictures], scores

@@ -16,7 +16,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numba
 from numba import njit
+
+# TBB is never wanted here: without this, an old system TBB makes numba warn on every run
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 from scipy.spatial import cKDTree
 
 from ..mesh import Mesh

@@ -1,0 +1,104 @@
+"""End to end with the bundled model: order kept, pose-independent, files written, bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from toothseg.fdi import jaw_labels
+from toothseg.io import read_scan, write_ply
+from toothseg.metrics import teeth_gingiva_accuracy
+from toothseg.pipeline import Segmenter, segment_file
+from toothseg.synth import make_arch
+
+
+@pytest.fixture(scope="module")
+def segmenter() -> Segmenter:
+    return Segmenter()
+
+
+@pytest.fixture(scope="module")
+def arch():
+    return make_arch("upper", n_faces=9000, seed=3)
+
+
+@pytest.fixture(scope="module")
+def result(segmenter, arch):
+    return segmenter.segment(arch.mesh)
+
+
+def test_labels_on_every_input_face(result, arch) -> None:
+    assert result.labels.shape == (arch.mesh.n_faces,)
+    assert set(np.unique(result.labels)) <= {0, *jaw_labels("upper")}
+    assert ((result.confidence >= 0) & (result.confidence <= 1)).all()
+    assert result.jaw == "upper"
+    assert set(result.stages) == {"cnn", "graphcut", "sticky", "refined"}
+    assert len(result.teeth) >= 8
+    # a model trained on real scans still separates teeth from gingiva on a synthetic arch
+    assert teeth_gingiva_accuracy(arch.mesh, result.labels, arch.labels) > 0.85
+
+
+def test_same_labels_in_any_pose(segmenter, arch, result) -> None:
+    rot = Rotation.random(random_state=5).as_matrix()
+    m = np.eye(4)
+    m[:3, :3] = rot
+    m[:3, 3] = [40.0, -12.0, 7.0]
+    moved = segmenter.segment(arch.mesh.transformed(m))
+    same = arch.mesh.face_areas[moved.labels == result.labels].sum() / arch.mesh.area
+    assert same > 0.99
+    np.testing.assert_allclose(moved.frame.matrix[:3, :3] @ rot, result.frame.matrix[:3, :3], atol=1e-3)
+
+
+def test_large_scan_is_simplified_and_back_projected(segmenter) -> None:
+    big = make_arch("lower", n_faces=40000, seed=4)
+    seg = segmenter.segment(big.mesh, jaw="lower")
+    assert seg.n_simplified < big.mesh.n_faces
+    assert seg.labels.shape == (big.mesh.n_faces,)
+    assert seg.jaw == "lower" and set(seg.teeth) <= set(jaw_labels("lower"))
+
+
+def test_segment_file_keeps_input_order_and_file(tmp_path: Path, segmenter) -> None:
+    a = make_arch("upper", n_faces=6000, seed=8)
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(a.mesh.n_faces)  # faces in an arbitrary order
+    src = tmp_path / "in" / "P7_upper.ply"
+    from toothseg.mesh import Mesh
+
+    mesh = Mesh(a.mesh.vertices, a.mesh.faces[perm])
+    write_ply(src, mesh)
+    before = src.read_bytes()
+    seg, written = segment_file(src, tmp_path / "out", segmenter)
+    assert src.read_bytes() == before
+    assert [p.name for p in written] == ["P7_upper.ply", "P7_upper.json"]
+    out = read_scan(written[0])
+    np.testing.assert_array_equal(out.mesh.faces, mesh.faces)
+    np.testing.assert_allclose(out.mesh.vertices, mesh.vertices, atol=1e-5)
+    np.testing.assert_array_equal(out.face_labels, seg.labels)
+    js = read_scan(written[0]).jaw
+    assert js == "upper"
+
+
+def test_cli_segment_bad_input(tmp_path: Path) -> None:
+    bad = tmp_path / "broken.stl"
+    bad.write_bytes(b"solid nothing\n")
+    r = subprocess.run([sys.executable, "-m", "toothseg.cli", "segment", str(bad), "-o", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert [l for l in r.stderr.splitlines() if "error" in l][0].startswith("toothseg: error:")
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_demo_writes_everything(tmp_path: Path) -> None:
+    from toothseg.demo import run_demo
+
+    paths, scores = run_demo(tmp_path, n_faces=8000, seed=1)
+    assert all(p.is_file() and p.stat().st_size > 0 for p in paths)
+    assert {p.suffix for p in paths} == {".ply", ".json", ".png"}
+    assert 0.0 <= scores["accuracy"] <= 1.0
+    assert read_scan(paths[0]).face_labels is None  # the demo's input is a plain, unlabelled scan
