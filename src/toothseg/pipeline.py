@@ -128,8 +128,7 @@ class Segmenter:
         types = LabelOptimizer(lam=self.lam_types).fit_predict(small, p9, free=teeth)
 
         step("numbering")
-        breadth = self._bundle().meta.get("breadth")
-        fdi_small = number_teeth(small, types, p_type, jaw_, _breadth(breadth))
+        fdi_small = number_teeth(small, types, p_type, jaw_)
         classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
 
         step("backproject")
@@ -146,11 +145,6 @@ class Segmenter:
         step("done")
         timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
         return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings)
-
-
-def _breadth(stats: dict | None) -> dict[str, np.ndarray] | None:
-    """Per-jaw mean breadths from the model's metadata (JSON lists), or None for the defaults."""
-    return None if not stats else {k: np.asarray(v, dtype=np.float64) for k, v in stats.items()}
 
 
 def segment_file(

@@ -47,12 +47,12 @@ __all__ = [
     "fdi_probabilities",
 ]
 
-#: mean longest breadth (mm) per tooth type 1..8 (index 0 unused): the larger of the crown's
-#: mesiodistal and buccolingual widths (standard crown dimensions); replace with
-#: :func:`breadth_statistics` of the training scans when they are available
+#: mean longest breadth (mm) per tooth type 1..8 (index 0 unused) over the 130 scans of the shared
+#: train split in the canonical frame (:func:`breadth_statistics`, measured by
+#: ``benchmarks/bench_labelopt.py breadth``); the training means of section 4.4
 DEFAULT_BREADTH: dict[str, np.ndarray] = {
-    "upper": np.array([np.nan, 8.5, 6.5, 8.0, 9.0, 9.0, 11.0, 11.0, 10.5]),
-    "lower": np.array([np.nan, 6.0, 6.5, 7.5, 7.5, 8.0, 11.0, 10.5, 10.0]),
+    "upper": np.array([np.nan, 8.8, 7.6, 8.8, 9.7, 9.7, 11.9, 11.6, 10.4]),
+    "lower": np.array([np.nan, 6.6, 6.9, 7.7, 8.3, 9.3, 11.4, 11.4, 10.3]),
 }
 TAU1 = 1.4  # section 4.4: split a tooth longer than 1.4 × the mean breadth of its type
 STICKY_LAMBDA = 50.0  # appendix, Eq. 13
