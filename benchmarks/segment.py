@@ -1,0 +1,100 @@
+"""End-to-end accuracy and speed of ``toothseg segment`` (issue [segment], paper Tables 6–7).
+
+Accuracy: every scan of the chosen splits of ../shared/data, per source: area-weighted accuracy
+after each stage (CNN, + graph cut, + numbering with the sticky split, + full-resolution
+refinement), and for the final labels teeth/gingiva accuracy, mean tooth IoU, FDI
+identification rate and mean DCD. Speed: one 16k-face shared scan and one 250k-face synthetic
+arch, per stage.
+
+Run: ``nice .venv/bin/python benchmarks/segment.py [--splits val test] [--speed-only]``
+Prints Markdown tables for docs/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import defaultdict
+
+import numpy as np
+from rich.progress import track
+
+from toothseg.data import SharedDataset, find_shared_data
+from toothseg.metrics import evaluate, face_accuracy
+from toothseg.pipeline import Segmenter
+from toothseg.synth import make_arch
+
+STAGES = ("cnn", "graphcut", "sticky", "refined")
+FINAL = ("teeth_gingiva_accuracy", "mean_iou", "identification_rate", "dcd_mean")
+
+
+def accuracy(root, splits: list[str], segmenter: Segmenter) -> dict:
+    rows = []
+    ds = SharedDataset(root, split=splits)
+    for item in track(ds, description=f"segmenting {len(ds)} scans", total=len(ds)):
+        seg = segmenter.segment(item.mesh)
+        ev = evaluate(item.mesh, seg.labels, item.labels)
+        row = {"file": item.name, "source": item.source, "split": item.split, "jaw_ok": seg.jaw == item.jaw,
+               "seconds": sum(seg.timings.values())}
+        row |= {s: face_accuracy(item.mesh, seg.stages[s], item.labels) for s in STAGES}
+        row |= {k: ev[k] for k in FINAL}
+        rows.append(row)
+    return {"rows": rows}
+
+
+def _table(rows: list[dict]) -> str:
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["split"], r["source"])].append(r)
+        groups[(r["split"], "all")].append(r)
+    head = ["split", "source", "scans", *[f"acc {s}" for s in STAGES], "teeth/gingiva", "mean IoU",
+            "FDI id.", "DCD mm", "jaw ok", "s/scan"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (split, source), rs in sorted(groups.items()):
+        vals = [np.mean([r[k] for r in rs]) for k in (*STAGES, *FINAL)]
+        dcd = np.median([r["dcd_mean"] for r in rs])  # median: one missed boundary is inf
+        cells = [split, source, str(len(rs)), *[f"{v:.4f}" for v in vals[:-1]], f"{dcd:.3f}",
+                 f"{sum(r['jaw_ok'] for r in rs)}/{len(rs)}", f"{np.mean([r['seconds'] for r in rs]):.1f}"]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def speed(root, segmenter: Segmenter) -> str:
+    cases = []
+    if root is not None:
+        cases.append(("shared ios3d/001_upper (16k)", SharedDataset(root, source="ios3d")[1].mesh))
+    cases.append(("synthetic upper arch (250k)", make_arch("upper", n_faces=250_000, seed=0).mesh))
+    segmenter.segment(cases[-1][1] if root is None else cases[0][1])  # warm-up: numba kernels, model load
+    lines = []
+    for name, mesh in cases:
+        t0 = time.perf_counter()
+        seg = segmenter.segment(mesh)
+        total = time.perf_counter() - t0
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in seg.timings.items())
+        lines.append(f"- {name}, {mesh.n_faces} faces → {seg.n_simplified} simplified: **{total:.1f} s** ({stages})")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--splits", nargs="+", default=["val", "test"])
+    ap.add_argument("--speed-only", action="store_true")
+    ap.add_argument("--json", default=None, help="also write the per-scan rows here")
+    args = ap.parse_args()
+    root = find_shared_data()
+    segmenter = Segmenter()
+    print(speed(root, segmenter))
+    if args.speed_only or root is None:
+        return
+    res = accuracy(root, args.splits, segmenter)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=1, default=float)
+    print(_table(res["rows"]))
+    worst = sorted(res["rows"], key=lambda r: r["refined"])[:5]
+    print("worst: " + ", ".join(f"{r['file']} {r['refined']:.3f}" for r in worst))
+
+
+if __name__ == "__main__":
+    main()
