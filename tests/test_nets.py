@@ -12,7 +12,7 @@ import torch
 
 from toothseg.errors import InputError
 from toothseg.fdi import mirror, tooth_type
-from toothseg.features import FEATURE_VERSION, block_slices, fit_normalizer
+from toothseg.features import FEATURE_VERSION, fit_normalizer
 from toothseg.features import coords as coords_block
 from toothseg.mesh import Mesh
 from toothseg.nets import (

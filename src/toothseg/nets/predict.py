@@ -20,7 +20,7 @@ from torch import nn
 from ..errors import InputError
 from ..features import FEATURE_VERSION, N_FEATURES, FeatureNormalizer, compute_features
 from ..mesh import Mesh
-from .models import build_net, class_probabilities
+from .models import ARCHITECTURES, build_net, class_probabilities
 
 __all__ = ["NetBundle", "default_model_dir", "save_model", "load_model", "teeth_type_probabilities", "predict_proba"]
 
@@ -56,7 +56,7 @@ def save_model(bundle: NetBundle, directory: str | Path) -> Path:
         mask = net.input_mask.numpy()
         off = np.flatnonzero(mask == 0)
         ignore = [int(off[0]), int(off[-1]) + 1] if len(off) else None
-        arch = "cnn" if type(net).__name__ == "TableOneCNN" else "mlp"
+        arch = next(name for name, cls in ARCHITECTURES.items() if isinstance(net, cls))
         tasks[task] = {"arch": arch, "n_classes": net.n_classes, "ignore": ignore, "file": f"{task}.pt"}
     bundle.normalizer.save(d / "normalizer.npz")
     meta = dict(bundle.meta) | {"variant": bundle.variant, "feature_version": FEATURE_VERSION, "tasks": tasks}

@@ -108,7 +108,7 @@ def _git_commit() -> str | None:
                              text=True, timeout=10)
     except OSError:
         return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
+    return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
 def prepare(

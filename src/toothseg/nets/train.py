@@ -137,8 +137,7 @@ class Trainer:
         task = TASKS[self.task]
         feats, targets, areas = [], [], []
         for s in sets:
-            i = np.sort(self._draw(s.labels, rng, self.val_faces_per_scan, balanced=False))
-            i = np.unique(i)
+            i = np.unique(self._draw(s.labels, rng, self.val_faces_per_scan, balanced=False))
             feats.append(np.asarray(s.feats[i], dtype=np.float32))
             targets.append(task.targets(s.labels[i]))
             areas.append(s.areas[i])
@@ -237,7 +236,11 @@ class Trainer:
         self.history_, self.train_seconds_ = state["history"], state["seconds"]
         return self
 
-    def _one_pass(self, net, opt, loss_fn, x, y, order, title) -> tuple[float, int]:
+    def _one_pass(
+        self, net: nn.Module, opt: torch.optim.Optimizer, loss_fn: nn.Module, x: np.ndarray, y: np.ndarray,
+        order: np.ndarray, title: str,
+    ) -> tuple[float, int]:
+        """One pass of minibatch Adam over ``x[order]``; returns (summed loss, samples)."""
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
         net.train()
