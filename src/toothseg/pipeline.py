@@ -63,6 +63,8 @@ class Segmenter:
     simplify_mode : ``"boundary"`` (Section 4.1) or ``"uniform"``.
     lam_teeth, lam_types : λ of Eq. 8 after the teeth/gingiva and the tooth-type networks.
     refine : run the full-resolution refinement (Sections 4.5–4.6).
+    min_tooth_prob : the tooth-type network runs only on faces at least this likely to be a
+        tooth (the others cannot become teeth in the graph cut except at its margins).
     """
 
     def __init__(
@@ -73,6 +75,7 @@ class Segmenter:
         lam_teeth: float = 20.0,
         lam_types: float = 100.0,
         refine: bool = True,
+        min_tooth_prob: float = 0.02,
     ) -> None:
         self.model = model
         self.target_faces = target_faces
@@ -80,6 +83,7 @@ class Segmenter:
         self.lam_teeth = lam_teeth
         self.lam_types = lam_types
         self.refine = refine
+        self.min_tooth_prob = min_tooth_prob
 
     def _bundle(self) -> NetBundle:
         if not isinstance(self.model, NetBundle):
@@ -116,7 +120,7 @@ class Segmenter:
         feats = compute_features(small)
 
         step("networks")
-        p_teeth, p_type = predict_proba(self._bundle(), small, feats)
+        p_teeth, p_type = predict_proba(self._bundle(), small, feats, self.min_tooth_prob)
         side = small.face_centroids[:, 0] * left_sign(jaw_) > 0
         cnn = fdi_from(jaw_, side, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
 

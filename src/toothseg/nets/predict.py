@@ -102,12 +102,25 @@ def teeth_type_probabilities(probs: dict[str, np.ndarray]) -> tuple[np.ndarray, 
     return p_teeth, t / np.maximum(t.sum(axis=1, keepdims=True), 1e-12)
 
 
-def predict_proba(model: NetBundle, mesh: Mesh, feats: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def predict_proba(
+    model: NetBundle, mesh: Mesh, feats: np.ndarray | None = None, min_tooth_prob: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-face probabilities of both networks for ``mesh`` in the canonical frame (Sec. 4.1):
     ``p_teeth`` (F, 2) = (gingiva, tooth) of TGCNN and ``p_type`` (F, 8) = tooth types 1–8 of
     TTCNN (left and right merged; meaningful on tooth faces). ``feats`` are the raw
-    (unnormalised) 600-vectors of the faces when already computed."""
+    (unnormalised) 600-vectors of the faces when already computed.
+
+    The hierarchy's second level only concerns tooth faces (Sec. 4.3.1): TTCNN runs on the faces
+    whose tooth probability is at least ``min_tooth_prob``; the others get uniform types."""
     f = compute_features(mesh) if feats is None else np.asarray(feats)
     if f.shape != (mesh.n_faces, N_FEATURES):
         raise InputError(f"features of shape {f.shape} for a mesh of {mesh.n_faces} faces")
-    return teeth_type_probabilities(model.probabilities(f))
+    if not {"teeth", "type"} <= set(model.nets):
+        return teeth_type_probabilities(model.probabilities(f))
+    x = model.normalizer.transform(np.asarray(f, dtype=np.float32))
+    p_teeth = class_probabilities(model.nets["teeth"], x)
+    p_type = np.full((len(x), model.nets["type"].n_classes), 1.0 / model.nets["type"].n_classes, np.float32)
+    rows = p_teeth[:, 1] >= min_tooth_prob
+    if rows.any():
+        p_type[rows] = class_probabilities(model.nets["type"], x[rows])
+    return p_teeth, p_type
