@@ -89,6 +89,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--jaw", choices=("auto", "upper", "lower"), default="auto",
                    help="auto (default) detects it from the geometry; a given jaw always wins")
     s.add_argument("--model", type=Path, default=None, help="model directory (default: the bundled model)")
+    s.add_argument("--render", action="store_true",
+                   help="also write STEM.png: occlusal, frontal and side views, FDI colours, low confidence hatched")
     s.set_defaults(func=_cmd_segment)
 
     return p
@@ -109,7 +111,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
                 bar.update(task, description=f"{name}: {stage}")
 
             try:
-                seg, written = segment_file(path, args.out, segmenter, args.jaw, show)
+                seg, written = segment_file(path, args.out, segmenter, args.jaw, show, args.render)
             except InputError as e:
                 failed += 1
                 bar.console.print(f"toothseg: error: {e}", style="red", highlight=False, soft_wrap=True)
