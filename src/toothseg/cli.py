@@ -112,12 +112,16 @@ def _cmd_segment(args: argparse.Namespace) -> int:
 
             try:
                 seg, written = segment_file(path, args.out, segmenter, args.jaw, show, args.render)
-            except InputError as e:
+            except Exception as e:  # one line per failed file, never a traceback; the other files go on
                 failed += 1
-                bar.console.print(f"toothseg: error: {e}", style="red", highlight=False, soft_wrap=True)
+                msg = str(e) if isinstance(e, InputError) else f"{path}: could not segment ({type(e).__name__}: {e})"
+                bar.console.print(f"toothseg: error: {' '.join(msg.split())}", style="red", markup=False,
+                                  highlight=False, soft_wrap=True)
                 bar.advance(task)
                 continue
             bar.advance(task)
+            for repair in seg.repairs:
+                bar.console.print(f"toothseg: note: {path}: {repair}", markup=False, highlight=False, soft_wrap=True)
             secs = sum(seg.timings.values())
             print(f"{path}: {seg.jaw} jaw, teeth {' '.join(map(str, seg.teeth))} "
                   f"({secs:.1f} s) -> {', '.join(map(str, written))}", flush=True)

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .fdi import Jaw, fdi_from, left_sign
 from .features import compute_features
 from .graphcut import LabelOptimizer
@@ -25,6 +26,7 @@ from .refine import refine_full_resolution
 from .regions import rough_regions
 from .simplify import Simplifier, backproject
 from .teeth import fdi_probabilities, number_teeth
+from .validate import check_scan
 
 __all__ = ["Segmentation", "Segmenter", "segment_file"]
 
@@ -35,7 +37,8 @@ class Segmentation:
 
     ``labels`` (F,) FDI per input face (0 = gingiva), ``confidence`` (F,) the probability of each
     face's label, ``jaw``, the canonical ``frame``, ``stages`` (F,) labels after each stage on the
-    input faces (``cnn``, ``graphcut``, ``sticky``, ``refined``) and ``timings`` in seconds.
+    input faces (``cnn``, ``graphcut``, ``sticky``, ``refined``), ``timings`` in seconds and the
+    input ``repairs`` made by :func:`toothseg.validate.check_scan`.
     """
 
     labels: np.ndarray
@@ -45,6 +48,7 @@ class Segmentation:
     n_simplified: int
     stages: dict[str, np.ndarray] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
+    repairs: tuple[str, ...] = ()
 
     @property
     def teeth(self) -> list[int]:
@@ -97,7 +101,17 @@ class Segmenter:
         progress: Callable[[str], None] | None = None,
     ) -> Segmentation:
         """Labels for every face of ``mesh`` (any pose, millimetres). ``progress`` is called with
-        the name of each stage as it starts."""
+        the name of each stage as it starts. The mesh first passes :func:`toothseg.validate.check_scan`
+        (an :class:`~toothseg.errors.InputError`, or repairs whose labels reach every input face)."""
+        checked = check_scan(mesh)
+        seg = self._segment(checked.mesh, jaw, progress)
+        return replace(
+            seg, labels=checked.to_input(seg.labels), confidence=checked.to_input(seg.confidence),
+            stages={k: checked.to_input(v) for k, v in seg.stages.items()}, repairs=checked.repairs,
+        )
+
+    def _segment(self, mesh: Mesh, jaw: str | None, progress: Callable[[str], None] | None) -> Segmentation:
+        """The stages on a checked mesh."""
         marks: list[tuple[str, float]] = []
 
         def step(name: str) -> None:
@@ -164,17 +178,25 @@ def segment_file(
 
     p = Path(path)
     scan = read_scan(p)
-    seg = segmenter.segment(scan.mesh, jaw, progress)
+    try:
+        seg = segmenter.segment(scan.mesh, jaw, progress)
+    except InputError as e:  # the stages' messages do not know the file
+        raise InputError(f"{p}: {e}") from None
     out = Path(out_dir)
     stem = p.stem
-    written = [
-        write_ply(out / f"{stem}.ply", scan.mesh, seg.labels, seg.confidence),
-        write_teeth3ds_json(out / f"{stem}.json", scan.mesh, seg.labels, seg.jaw, scan.id_patient or stem.split("_")[0]),
-    ]
-    if render:
-        from .render import render_views
+    written: list[Path] = []
+    try:  # every file or none (each one is written atomically)
+        written.append(write_ply(out / f"{stem}.ply", scan.mesh, seg.labels, seg.confidence))
+        written.append(write_teeth3ds_json(out / f"{stem}.json", scan.mesh, seg.labels, seg.jaw,
+                                           scan.id_patient or stem.split("_")[0]))
+        if render:
+            from .render import render_views
 
-        title = f"{stem}: {seg.jaw} jaw, {len(seg.teeth)} teeth"
-        written.append(render_views(seg.frame.apply(scan.mesh), seg.labels, seg.confidence, out / f"{stem}.png",
-                                    title=title, jaw=seg.jaw))
+            title = f"{stem}: {seg.jaw} jaw, {len(seg.teeth)} teeth"
+            written.append(render_views(seg.frame.apply(scan.mesh), seg.labels, seg.confidence,
+                                        out / f"{stem}.png", title=title, jaw=seg.jaw))
+    except BaseException:
+        for w in written:
+            w.unlink(missing_ok=True)
+        raise
     return seg, written

@@ -49,6 +49,12 @@ def _check_file(path: Path) -> None:
         raise InputError(f"{path}: unsupported format '{path.suffix}' (use one of {', '.join(READ_FORMATS)})")
     if path.stat().st_size == 0:
         raise InputError(f"{path}: the file is empty")
+    with path.open("rb") as fh:
+        is_ply = fh.read(4) in (b"ply\n", b"ply\r")
+    if is_ply and path.suffix.lower() != ".ply":
+        raise InputError(f"{path}: a PLY file named '{path.suffix}'; give it the right extension")
+    if not is_ply and path.suffix.lower() == ".ply":
+        raise InputError(f"{path}: not a readable PLY mesh (no 'ply' header line)")
 
 
 def read_scan(path: str | Path) -> Scan:

@@ -33,15 +33,32 @@ def read_trimesh_format(path: Path) -> Mesh:
     import trimesh
 
     ext = path.suffix.lower().lstrip(".")
+    if ext == "stl":
+        _check_binary_stl(path)
     try:
         tm = trimesh.load(str(path), file_type=ext, process=False, maintain_order=True, force="mesh")
         v = np.asarray(tm.vertices, dtype=np.float64)
         f = np.asarray(tm.faces, dtype=np.int64).reshape(-1, 3)
     except Exception as e:  # trimesh raises many types on malformed files
+        try:
+            path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as u:
+            e = u  # binary garbage in a text format: say so, not how trimesh's decoding fallback failed
         raise InputError(f"{path}: not a readable {ext.upper()} mesh ({type(e).__name__}: {e})") from None
     if ext == "stl" and len(f):
         v, f = merge_soup(v, f)
     return _checked_mesh(path, v, f)
+
+
+def _check_binary_stl(path: Path) -> None:
+    """A binary STL is 84 bytes + 50 per triangle; anything else must be ASCII (``solid ...``)."""
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        head = fh.read(84)
+    n = int(np.frombuffer(head[80:84], "<u4")[0]) if len(head) == 84 else -1
+    if size != 84 + 50 * n and not head.startswith(b"solid"):
+        raise InputError(f"{path}: truncated or damaged binary STL ({size} bytes; its header's {max(n, 0)} "
+                         f"triangles need {84 + 50 * max(n, 0)})")
 
 
 def write_trimesh_format(path: str | Path, mesh: Mesh) -> Path:
