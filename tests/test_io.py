@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from toothseg.errors import InputError
-from toothseg.io import read_scan, write_mesh, write_ply, write_teeth3ds_json, write_tooth_meshes
+from toothseg.io import read_scan, write_mesh, write_ply, write_tooth_meshes
 from toothseg.labels import face_to_vertex, vertex_to_face
 from toothseg.mesh import Mesh
 

@@ -21,7 +21,6 @@ probabilities into probabilities over the FDI labels found, for the full-resolut
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp

@@ -39,7 +39,7 @@ def read_trimesh_format(path: Path) -> Mesh:
         tm = trimesh.load(str(path), file_type=ext, process=False, maintain_order=True, force="mesh")
         v = np.asarray(tm.vertices, dtype=np.float64)
         f = np.asarray(tm.faces, dtype=np.int64).reshape(-1, 3)
-    except Exception as e:  # trimesh raises many types on malformed files
+    except Exception:  # trimesh raises many types on malformed files
         try:
             path.read_bytes().decode("utf-8")
         except UnicodeDecodeError as u:
