@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from ..mesh import Mesh
 
 __all__ = [
-    "SAMPLE_SPACING_MM", "SurfaceSample", "surface_sample", "poisson_select", "build_grid", "ball", "tangent_frames",
+    "SAMPLE_SPACING_MM", "SurfaceSample", "surface_sample", "poisson_select", "build_grid", "ball", "shell_offset", "tangent_frames",
 ]
 
 SAMPLE_SPACING_MM = 0.5
@@ -48,6 +48,20 @@ def build_grid(points: np.ndarray, radius: float) -> Grid:
     order = np.argsort(lin, kind="stable")
     start = np.searchsorted(lin[order], np.arange(int(np.prod(dims)) + 1))
     return start.astype(np.int64), order.astype(np.int64), lo.astype(np.float64), cell, dims.astype(np.int64)
+
+
+@njit(cache=True, inline="always")
+def shell_offset(p, q, radii):  # pragma: no cover - numba
+    """Offset ``p - q`` and the index of the first of the ascending ``radii`` above its length
+    (the annulus of a multi-scale ball the point falls in)."""
+    dx = p[0] - q[0]
+    dy = p[1] - q[1]
+    dz = p[2] - q[2]
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    s = 0
+    while radii[s] <= d:
+        s += 1
+    return dx, dy, dz, s
 
 
 @njit(cache=True)

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, surface_sample, tangent_frames
+from ._local import SurfaceSample, ball, build_grid, shell_offset, surface_sample, tangent_frames
 
 __all__ = ["RADII_MM", "QUANTITIES", "DIM", "names", "compute"]
 
@@ -54,13 +54,7 @@ def _moments(start, order, lo, cell, dims, cd, nd, ad, c, n, t1, t2, radii):  # 
         acc = np.zeros((ns, 9))
         for k in range(nb.shape[0]):
             j = nb[k]
-            dx = cd[j, 0] - c[i, 0]
-            dy = cd[j, 1] - c[i, 1]
-            dz = cd[j, 2] - c[i, 2]
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            s = 0
-            while radii[s] <= d:
-                s += 1
+            dx, dy, dz, s = shell_offset(cd[j], c[i], radii)
             u = dx * t1[i, 0] + dy * t1[i, 1] + dz * t1[i, 2]
             v = dx * t2[i, 0] + dy * t2[i, 1] + dz * t2[i, 2]
             ex = nd[j, 0] - n[i, 0]

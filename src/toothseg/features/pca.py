@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, surface_sample
+from ._local import SurfaceSample, ball, build_grid, shell_offset, surface_sample
 
 __all__ = ["RADII_MM", "QUANTITIES", "DIM", "names", "compute"]
 
@@ -52,13 +52,7 @@ def _moments(start, order, lo, cell, dims, cd, ad, c, radii):  # pragma: no cove
         acc = np.zeros((ns, 10))
         for k in range(nb.shape[0]):
             j = nb[k]
-            dx = cd[j, 0] - c[i, 0]
-            dy = cd[j, 1] - c[i, 1]
-            dz = cd[j, 2] - c[i, 2]
-            d = np.sqrt(dx * dx + dy * dy + dz * dz)
-            s = 0
-            while radii[s] <= d:
-                s += 1
+            dx, dy, dz, s = shell_offset(cd[j], c[i], radii)
             w = ad[j]
             acc[s, 0] += w
             acc[s, 1] += w * dx
