@@ -39,12 +39,13 @@ def read_trimesh_format(path: Path) -> Mesh:
         tm = trimesh.load(str(path), file_type=ext, process=False, maintain_order=True, force="mesh")
         v = np.asarray(tm.vertices, dtype=np.float64)
         f = np.asarray(tm.faces, dtype=np.int64).reshape(-1, 3)
-    except Exception:  # trimesh raises many types on malformed files
+    except Exception as e:  # trimesh raises many types on malformed files
+        cause: Exception = e
         try:
             path.read_bytes().decode("utf-8")
         except UnicodeDecodeError as u:
-            e = u  # binary garbage in a text format: say so, not how trimesh's decoding fallback failed
-        raise InputError(f"{path}: not a readable {ext.upper()} mesh ({type(e).__name__}: {e})") from None
+            cause = u  # binary garbage in a text format: say so, not how trimesh's decoding fallback failed
+        raise InputError(f"{path}: not a readable {ext.upper()} mesh ({type(cause).__name__}: {cause})") from None
     if ext == "stl" and len(f):
         v, f = merge_soup(v, f)
     return _checked_mesh(path, v, f)
