@@ -91,6 +91,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--model", type=Path, default=None, help="model directory (default: the bundled model)")
     s.add_argument("--render", action="store_true",
                    help="also write STEM.png: occlusal, frontal and side views, FDI colours, low confidence hatched")
+    s.add_argument("--viewer", action="store_true",
+                   help="also write STEM.html: interactive 3D view (offline), hover shows FDI and confidence, "
+                        "legend hides/shows teeth")
     s.set_defaults(func=_cmd_segment)
 
     return p
@@ -111,7 +114,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
                 bar.update(task, description=f"{name}: {stage}")
 
             try:
-                seg, written = segment_file(path, args.out, segmenter, args.jaw, show, args.render)
+                seg, written = segment_file(path, args.out, segmenter, args.jaw, show, args.render, args.viewer)
             except Exception as e:  # one line per failed file, never a traceback; the other files go on
                 failed += 1
                 msg = str(e) if isinstance(e, InputError) else f"{path}: could not segment ({type(e).__name__}: {e})"

@@ -167,13 +167,14 @@ class Segmenter:
 
 def segment_file(
     path: str | Path, out_dir: str | Path, segmenter: Segmenter, jaw: str | None = "auto",
-    progress: Callable[[str], None] | None = None, render: bool = False,
+    progress: Callable[[str], None] | None = None, render: bool = False, viewer: bool = False,
 ) -> tuple[Segmentation, list[Path]]:
     """Segment one scan file and write ``OUT_DIR/STEM.ply`` (the input's vertices and faces in
     their order, face ``label`` = FDI, colours, ``confidence``) and ``OUT_DIR/STEM.json``
     (Teeth3DS: per-vertex ``labels`` and ``instances``); with ``render``, also ``OUT_DIR/STEM.png``
-    (:func:`toothseg.render.render_views` of the canonical-frame scan). Returns the result and
-    the files."""
+    (:func:`toothseg.render.render_views` of the canonical-frame scan); with ``viewer``, also
+    ``OUT_DIR/STEM.html`` (:func:`toothseg.viewer.write_viewer`: interactive, offline). Returns the
+    result and the files."""
     from .io import read_scan, write_ply, write_teeth3ds_json
 
     p = Path(path)
@@ -189,12 +190,17 @@ def segment_file(
         written.append(write_ply(out / f"{stem}.ply", scan.mesh, seg.labels, seg.confidence))
         written.append(write_teeth3ds_json(out / f"{stem}.json", scan.mesh, seg.labels, seg.jaw,
                                            scan.id_patient or stem.split("_")[0]))
+        title = f"{stem}: {seg.jaw} jaw, {len(seg.teeth)} teeth"
         if render:
             from .render import render_views
 
-            title = f"{stem}: {seg.jaw} jaw, {len(seg.teeth)} teeth"
             written.append(render_views(seg.frame.apply(scan.mesh), seg.labels, seg.confidence,
                                         out / f"{stem}.png", title=title, jaw=seg.jaw))
+        if viewer:
+            from .viewer import write_viewer
+
+            written.append(write_viewer(out / f"{stem}.html", seg.frame.apply(scan.mesh), seg.labels,
+                                        seg.confidence, title))
     except BaseException:
         for w in written:
             w.unlink(missing_ok=True)
