@@ -62,6 +62,16 @@ def test_large_scan_is_simplified_and_back_projected(segmenter) -> None:
     assert seg.jaw == "lower" and set(seg.teeth) <= set(jaw_labels("lower"))
 
 
+def test_coarse_scan_is_upsampled_to_the_working_resolution(segmenter) -> None:
+    """A 5k-face arch, a third of the working resolution: without upsampling the teeth/gingiva cut
+    (Eq. 8 at a λ tuned for 16k faces) leaves no tooth at all."""
+    coarse = make_arch("upper", n_faces=5000, seed=2)
+    res = segmenter.segment(coarse.mesh, jaw="upper")
+    assert res.n_simplified >= 8000
+    assert len(res.teeth) >= 12
+    assert np.average(res.labels == coarse.labels, weights=coarse.mesh.face_areas) > 0.9
+
+
 def test_segment_file_keeps_input_order_and_file(tmp_path: Path, segmenter) -> None:
     a = make_arch("upper", n_faces=6000, seed=8)
     rng = np.random.default_rng(0)

@@ -7,7 +7,7 @@ import pytest
 
 from toothseg.mesh import Mesh
 from toothseg.regions import BOUNDARY, GINGIVA, rough_regions
-from toothseg.simplify import DEFAULT_TARGET_FACES, Simplifier, backproject, quality_from_weights, simplify
+from toothseg.simplify import DEFAULT_TARGET_FACES, Simplifier, backproject, quality_from_weights, simplify, upsample
 from toothseg.synth import make_arch
 
 
@@ -117,3 +117,13 @@ def test_backproject_checks_lengths():
     a = make_arch("upper", n_faces=5000, seed=2)
     with pytest.raises(ValueError):
         backproject(a.mesh, a.mesh, a.labels[:-1])
+
+
+def test_upsample_keeps_the_surface_and_maps_back_exactly():
+    a = make_arch("upper", n_faces=3000, seed=2)
+    fine = upsample(a.mesh, 10000)
+    assert fine.n_faces == a.mesh.n_faces * 4 >= 10000  # one level: each face into four
+    assert fine.area == pytest.approx(a.mesh.area, rel=1e-9)
+    labels = backproject(a.mesh, fine, a.labels)  # every sub-face takes its parent's label
+    assert np.array_equal(backproject(fine, a.mesh, labels), a.labels)
+    assert upsample(fine, 10000) is fine

@@ -48,6 +48,47 @@ def test_match_types_leaves_gaps():
     assert len(match_types(np.zeros((10, 8)))[0]) == 10
 
 
+def test_gap_costs_when_the_types_are_unsure():
+    """ios3d/004_upper in miniature: no second molar, and the type net finds the second premolar a
+    bit more molar-like than premolar-like. A free gap shifts the premolar and the molar one number
+    back; the gap cost keeps them, and a gap with clear evidence still opens."""
+    probs = np.full((6, 8), 0.01)
+    for k, t in enumerate([1, 2, 3, 4]):
+        probs[k, t - 1] = 0.9
+    probs[4, [4, 5]] = 0.3, 0.5  # the second premolar
+    probs[5, [5, 6]] = 0.4, 0.5  # the first molar
+    assert match_types(np.log(probs))[0].tolist() == [1, 2, 3, 4, 6, 7]
+    assert match_types(np.log(probs), skip_penalty=-4.0)[0].tolist() == [1, 2, 3, 4, 5, 6]
+    probs[3] = 0.01
+    probs[3, 4] = 0.9  # a first premolar missing, its neighbour clearly a second premolar
+    probs[4] = 0.01
+    probs[4, 5] = 0.9
+    probs[5] = 0.01
+    probs[5, 6] = 0.9
+    assert match_types(np.log(probs), skip_penalty=-4.0)[0].tolist() == [1, 2, 3, 5, 6, 7]
+
+
+def test_gap_between_touching_teeth_costs():
+    """The same on a synthetic arch without second molars: the type net sees 15 as a 16 and 16 as
+    a 17. 14, 15 and 16 touch, so no tooth is missing between them; a space where 15 is missing
+    opens the gap again."""
+    a = make_arch("upper", n_faces=12000, seed=5, missing=(17, 27))
+    m, g = a.mesh, a.labels
+    seen = tooth_type(g) + np.isin(g, (15, 25, 16, 26))
+    p = simulate_probabilities(m, np.maximum(seen, 1), np.arange(1, 9), margin=2.0, noise=0.3, seed=1)
+    p[g == 0] = 1.0 / 8
+    shifted = number_teeth(m, tooth_type(g), p, "upper", skip_penalty=0.0)
+    assert np.mean(shifted[g == 15] == 16) > 0.9, "a free gap shifts the numbers"
+    fdi = number_teeth(m, tooth_type(g), p, "upper")
+    for t in (14, 15, 16, 24, 25, 26):
+        assert np.mean(fdi[g == t] == t) > 0.9
+    b = make_arch("upper", n_faces=12000, seed=5, missing=(15, 25, 17, 27))
+    p = simulate_probabilities(b.mesh, np.maximum(tooth_type(b.labels), 1), np.arange(1, 9), margin=2.0, noise=0.3,
+                               seed=1)
+    fdi = number_teeth(b.mesh, tooth_type(b.labels), p, "upper")
+    assert np.mean(fdi[b.labels == 16] == 16) > 0.9
+
+
 def test_small_fragment_does_not_shift_numbers():
     probs = np.full((8, 8), 0.02)
     for k, t in enumerate([1, 2, 3, 4, 0, 5, 6, 7]):

@@ -24,7 +24,7 @@ from .nets import NetBundle, load_model, predict_proba
 from .orient import Frame, canonical_frame, resolve_jaw
 from .refine import refine_full_resolution
 from .regions import rough_regions
-from .simplify import Simplifier, backproject
+from .simplify import Simplifier, backproject, upsample
 from .teeth import fdi_probabilities, number_teeth
 from .validate import check_scan
 
@@ -126,9 +126,12 @@ class Segmenter:
 
         step("simplify")
         simplifier = Simplifier(mode=self.simplify_mode, target_faces=self.target_faces)
-        simplified = full.n_faces > simplifier.target(full.n_faces)
-        codes = rough_regions(full).codes if simplified and self.simplify_mode == "boundary" else None
-        small = simplifier.simplify(full, codes) if simplified else full
+        work = upsample(full, simplifier.target(full.n_faces) // 2)  # a coarse scan: up to the working resolution
+        small = work
+        if work.n_faces > simplifier.target(work.n_faces):
+            codes = rough_regions(work).codes if self.simplify_mode == "boundary" else None
+            small = simplifier.simplify(work, codes)
+        simplified = small is not full  # then labels return to the input's faces by back-projection
 
         step("features")
         feats = compute_features(small)

@@ -13,7 +13,11 @@ collapse (the Table 4 ablation).
 
 The target is a face count: ``target_faces`` (default :data:`DEFAULT_TARGET_FACES`, the
 resolution of the scans the bundled model is trained on) or ``ratio`` × the input's faces. A mesh
-already at or below the target is returned unchanged.
+already at or below the target is returned unchanged. A much coarser scan is first brought up to
+the working resolution by :func:`upsample` (midpoint subdivision): the networks' features and the
+label optimisation's λ (Eq. 8, whose smoothness term grows against the data term as faces get
+coarser) are tuned at that resolution, and on a 5k-face arch the teeth/gingiva cut otherwise
+removes every tooth.
 
 Back-projection (4.5) gives every face of one mesh the values of its nearest faces on another,
 by face centroids (scipy cKDTree): labels by (distance-weighted) vote, probabilities by a
@@ -27,7 +31,9 @@ from scipy.spatial import cKDTree
 
 from .mesh import Mesh
 
-__all__ = ["DEFAULT_TARGET_FACES", "REGION_WEIGHTS", "Simplifier", "simplify", "backproject", "quality_from_weights"]
+__all__ = [
+    "DEFAULT_TARGET_FACES", "REGION_WEIGHTS", "Simplifier", "simplify", "upsample", "backproject", "quality_from_weights",
+]
 
 DEFAULT_TARGET_FACES = 16_000
 """Faces after simplification: the shared training scans have 10k–16k faces (Fig. 10's
@@ -122,6 +128,18 @@ class Simplifier:
         )
         out = ms.current_mesh()
         return Mesh(out.vertex_matrix(), out.face_matrix())
+
+
+def upsample(mesh: Mesh, min_faces: int) -> Mesh:
+    """``mesh`` midpoint-subdivided (every face into 4, trimesh) until it has at least ``min_faces``
+    faces; the surface and its face order within each parent face are kept, so labels return to
+    the input by :func:`backproject`. A mesh already that fine is returned as is."""
+    from trimesh.remesh import subdivide
+
+    v, f = mesh.vertices, mesh.faces
+    while len(f) < min_faces:
+        v, f = subdivide(v, f)
+    return mesh if f is mesh.faces else Mesh(v, f)
 
 
 def simplify(mesh: Mesh, codes: np.ndarray | None = None, **params) -> Mesh:

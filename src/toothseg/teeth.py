@@ -12,7 +12,8 @@ that into FDI numbers, on a mesh in the canonical frame (:mod:`toothseg.orient`)
    left (x = 0 of the frame, the side :func:`toothseg.orient.left_sign` gives, and the type
    probabilities together) and on each side matched to types 1..8 by a monotone dynamic
    programme over their mean type probabilities, so that a missing tooth leaves a gap in the
-   numbers instead of shifting its neighbours.
+   numbers instead of shifting its neighbours; a gap between two teeth costs a little
+   (:data:`SKIP_PENALTY`), so that an unsure type network cannot invent one.
 
 :func:`number_teeth` runs the three. :func:`fdi_probabilities` turns the two networks'
 probabilities into probabilities over the FDI labels found, for the full-resolution stage.
@@ -25,6 +26,7 @@ from collections.abc import Iterable
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from .fdi import Jaw, fdi_from, is_left, jaw_of, tooth_type
 from .graphcut import binary_cut, dihedral_weights, split_probability, unary_from_probabilities
@@ -40,6 +42,7 @@ __all__ = [
     "tooth_instances",
     "split_sticky",
     "arch_order",
+    "SKIP_PENALTY",
     "match_types",
     "assign_fdi",
     "number_teeth",
@@ -53,6 +56,13 @@ DEFAULT_BREADTH: dict[str, np.ndarray] = {
     "upper": np.array([np.nan, 8.8, 7.6, 8.8, 9.7, 9.7, 11.9, 11.6, 10.4]),
     "lower": np.array([np.nan, 6.6, 6.9, 7.7, 8.3, 9.3, 11.4, 11.4, 10.3]),
 }
+#: log-cost of each tooth type skipped between two touching teeth of one side in
+#: :func:`match_types`: a missing tooth with no space left for it is rarer than a type network that
+#: sees a premolar as a molar. The cost falls linearly to zero as the two teeth's nearest faces move
+#: :data:`GAP_MM` apart (the space a missing tooth leaves). Both tuned on the shared val split
+#: (docs/RESULTS.md, "FDI numbering: the cost of a gap").
+SKIP_PENALTY = -6.0
+GAP_MM = 5.0
 TAU1 = 1.4  # section 4.4: split a tooth longer than 1.4 × the mean breadth of its type
 STICKY_LAMBDA = 50.0  # appendix, Eq. 13
 _MIN_PART = 0.2  # a split whose smaller part has less than this share of the area is rejected
@@ -257,33 +267,37 @@ def arch_order(mesh: Mesh, inst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def match_types(
-    log_probs: np.ndarray, weights: np.ndarray | None = None, repeat_penalty: float = np.log(1e-3)
+    log_probs: np.ndarray,
+    weights: np.ndarray | None = None,
+    repeat_penalty: float = np.log(1e-3),
+    skip_penalty: float | np.ndarray = 0.0,
 ) -> tuple[np.ndarray, float]:
     """Monotone assignment of tooth types to the teeth of one side, ordered from the midline.
 
     ``log_probs`` (K, 8): log mean type probability of each tooth; ``weights`` (K,) scale each
     tooth's terms (default 1). Returns (K,) types 1..8, non-decreasing, that maximise the
-    weighted sum of log-probabilities, and that maximum. A type may be skipped (a missing tooth)
-    at no cost and repeated (one tooth in two pieces) at ``weight × repeat_penalty``, so a gap
-    never shifts the numbers of the teeth behind it.
+    weighted sum of log-probabilities, and that maximum. A type may be skipped between two teeth
+    (a missing tooth) at ``weight × skip_penalty`` per skipped type (``skip_penalty`` (K,): per
+    tooth, for a skip between it and the tooth before; free past the last tooth: a missing third
+    molar) and repeated (one tooth in two pieces) at ``weight × repeat_penalty``, so
+    a gap never shifts the numbers of the teeth behind it.
     """
     k = len(log_probs)
     if k == 0:
         return np.zeros(0, dtype=np.int64), 0.0
     w = np.ones(k) if weights is None else np.asarray(weights, dtype=np.float64)
+    skip = np.broadcast_to(np.asarray(skip_penalty, dtype=np.float64), (k,))
     lp = log_probs * w[:, None]
     score = np.empty((k, 8))
     back = np.zeros((k, 8), dtype=np.int64)
     score[0] = lp[0]
+    gaps = np.arange(8)[None, :] - np.arange(8)[:, None] - 1.0  # types skipped from s (row) to t
     for i in range(1, k):
         prev = score[i - 1]
-        for t in range(8):
-            stay = prev[t] + w[i] * repeat_penalty
-            lower = int(np.argmax(prev[:t])) if t else -1
-            if lower < 0 or stay >= prev[lower]:
-                back[i, t], score[i, t] = t, stay + lp[i, t]
-            else:
-                back[i, t], score[i, t] = lower, prev[lower] + lp[i, t]
+        move = np.where(gaps >= 0, prev[:, None] + w[i] * skip[i] * gaps, -np.inf)
+        np.fill_diagonal(move, prev + w[i] * repeat_penalty)
+        back[i] = np.argmax(move, axis=0)
+        score[i] = move[back[i], np.arange(8)] + lp[i]
     types = np.empty(k, dtype=np.int64)
     types[-1] = int(np.argmax(score[-1]))
     for i in range(k - 1, 0, -1):
@@ -298,12 +312,15 @@ def assign_fdi(
     jaw: Jaw,
     side_width: float = 2.0,
     p_min: float = 1e-6,
+    skip_penalty: float = SKIP_PENALTY,
+    gap_mm: float = GAP_MM,
 ) -> np.ndarray:
     """(F,) FDI labels of tooth instances (``inst``, 0 = gingiva) from (F, 8) type probabilities.
 
     The instances are ordered along the arch (:func:`arch_order`); the arch is split into right
     and left between two consecutive instances, and each side is typed from the midline outward
-    by :func:`match_types`, each instance weighted by its area over the median instance area
+    by :func:`match_types` (a skip between two neighbours costs ``skip_penalty`` scaled by
+    :func:`_skip_costs`), each instance weighted by its area over the median instance area
     (at most 1), so that a fragment cannot push a whole tooth off its number. The split maximises the two sides' scores plus, for every tooth, the
     log-probability of its side under a logistic step of width ``side_width`` mm across x = 0
     (left is the sign :func:`toothseg.orient.left_sign` gives). Type probabilities thus decide
@@ -319,21 +336,42 @@ def assign_fdi(
     logp = np.log(np.maximum(mean[ids], p_min))
     area = np.bincount(inst, weights=mesh.face_areas, minlength=len(cx))[ids]
     w = np.minimum(1.0, area / np.median(area)) if len(ids) else area
+    cost = _skip_costs(mesh, inst, ids, skip_penalty, gap_mm)  # cost[j]: between ids[j-1] and ids[j]
     z = sgn * cx[ids] / side_width
     log_left, log_right = -np.logaddexp(0.0, -z), -np.logaddexp(0.0, z)
     best, best_split = -np.inf, 0
+    def sides(c: int) -> tuple[tuple[np.ndarray, float], tuple[np.ndarray, float]]:
+        """Both sides matched from the midline outward, the right one being ``ids[:c]`` reversed."""
+        right = match_types(logp[:c][::-1], w[:c][::-1], skip_penalty=np.append(0.0, cost[1:c][::-1])[:c])
+        return right, match_types(logp[c:], w[c:], skip_penalty=np.append(0.0, cost[c + 1:]))
+
     for c in range(len(ids) + 1):
-        total = match_types(logp[:c][::-1], w[:c][::-1])[1] + match_types(logp[c:], w[c:])[1]
-        total += (w[:c] * log_right[:c]).sum() + (w[c:] * log_left[c:]).sum()
+        (_, s_right), (_, s_left) = sides(c)
+        total = s_right + s_left + (w[:c] * log_right[:c]).sum() + (w[c:] * log_left[c:]).sum()
         if total > best:
             best, best_split = total, c
     c = best_split
     types = np.zeros(len(cx), dtype=np.int64)
     left = np.zeros(len(cx), dtype=bool)
-    types[ids[:c][::-1]] = match_types(logp[:c][::-1], w[:c][::-1])[0]
-    types[ids[c:]] = match_types(logp[c:], w[c:])[0]
+    (t_right, _), (t_left, _) = sides(c)
+    types[ids[:c][::-1]] = t_right
+    types[ids[c:]] = t_left
     left[ids[c:]] = True
     return fdi_from(jaw, left[inst], np.where(inst > 0, types[inst], 0))
+
+
+def _skip_costs(mesh: Mesh, inst: np.ndarray, ids: np.ndarray, skip_penalty: float, gap_mm: float) -> np.ndarray:
+    """(K,) cost of skipping a type between instances ``ids[j-1]`` and ``ids[j]`` (entry 0 unused):
+    ``skip_penalty × max(0, 1 - d / gap_mm)``, d the distance (mm) between their nearest faces."""
+    cost = np.zeros(len(ids))
+    if not skip_penalty or len(ids) < 2:
+        return cost
+    c = mesh.face_centroids
+    trees = {int(i): cKDTree(c[inst == i]) for i in ids}
+    for j in range(1, len(ids)):
+        d = trees[int(ids[j])].query(c[inst == ids[j - 1]])[0].min()
+        cost[j] = skip_penalty * max(0.0, 1.0 - d / gap_mm)
+    return cost
 
 
 def number_teeth(
@@ -343,6 +381,8 @@ def number_teeth(
     jaw: Jaw,
     breadth: dict[str, np.ndarray] | None = None,
     min_area: float = 5.0,
+    skip_penalty: float = SKIP_PENALTY,
+    gap_mm: float = GAP_MM,
 ) -> np.ndarray:
     """(F,) FDI face labels from a type labelling (0 gingiva, 1..8) and (F, 8) type probabilities.
 
@@ -353,7 +393,7 @@ def number_teeth(
     inst = tooth_instances(mesh, type_labels, min_area)
     _, types = _instance_types(inst, probs, mesh.face_areas)
     inst = _merge_small(mesh, split_sticky(mesh, inst, types, jaw, breadth), min_area)
-    return assign_fdi(mesh, inst, probs, jaw)
+    return assign_fdi(mesh, inst, probs, jaw, skip_penalty=skip_penalty, gap_mm=gap_mm)
 
 
 def fdi_probabilities(
