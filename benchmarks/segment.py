@@ -16,22 +16,28 @@ import argparse
 import json
 import time
 from collections import defaultdict
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from rich.progress import track
 
-from toothseg.data import SharedDataset, find_shared_data
+from toothseg.data import Item, SharedDataset, find_shared_data
 from toothseg.metrics import evaluate, face_accuracy
-from toothseg.pipeline import Segmenter
+from toothseg.pipeline import Segmentation, Segmenter
 from toothseg.synth import make_arch
 
 STAGES = ("cnn", "graphcut", "sticky", "refined")
 FINAL = ("teeth_gingiva_accuracy", "mean_iou", "identification_rate", "dcd_mean")
 
 
-def accuracy(root, splits: list[str], segmenter: Segmenter) -> dict:
+def accuracy(
+    root, splits: list[str], segmenter: Segmenter, items: Sequence[Item] | None = None,
+    extra: Callable[[Item, Segmentation], dict] | None = None,
+) -> dict:
+    """Segment every scan of ``splits`` (or the given ``items``, e.g. subdivided copies) and
+    evaluate it: one row per scan; ``extra(item, segmentation)`` adds its own keys to a row."""
     rows = []
-    ds = SharedDataset(root, split=splits)
+    ds = SharedDataset(root, split=splits) if items is None else items
     for item in track(ds, description=f"segmenting {len(ds)} scans", total=len(ds)):
         seg = segmenter.segment(item.mesh)
         ev = evaluate(item.mesh, seg.labels, item.labels)
@@ -39,6 +45,8 @@ def accuracy(root, splits: list[str], segmenter: Segmenter) -> dict:
                "seconds": sum(seg.timings.values())}
         row |= {s: face_accuracy(item.mesh, seg.stages[s], item.labels) for s in STAGES}
         row |= {k: ev[k] for k in FINAL}
+        if extra is not None:
+            row |= extra(item, seg)
         rows.append(row)
     return {"rows": rows}
 

@@ -15,6 +15,7 @@ from toothseg.mesh import Mesh
 from toothseg.metrics import (
     challenge_metrics,
     cut_discrepancy,
+    cut_distances,
     directional_cut_discrepancy,
     evaluate,
     face_accuracy,
@@ -157,6 +158,26 @@ def test_dcd_is_weighted_by_edge_length() -> None:
     # pred => gt: 2, √0.5, √(1.5² + 0.5²), 0 with weights 1, 1, 1, 2
     expected = (2 + math.sqrt(0.5) + math.sqrt(2.5) + 0) / 5
     assert directional_cut_discrepancy(m, pred, gt) == pytest.approx(expected)
+
+
+def test_cut_distances_per_edge_by_hand() -> None:
+    # the mesh and cuts of test_dcd_is_weighted_by_edge_length
+    m = _grid(np.arange(11.0), np.array([0.0, 1.0, 3.0]))
+    c = m.face_centroids
+    gt = np.where(c[:, 0] < 5, 11, 0)
+    pred = np.where(c[:, 0] < np.where(c[:, 1] < 1, 7, 5), 11, 0)
+    d, w = cut_distances(m, pred, gt)
+    # pred cut edges (7, 0.5) len 1 -> 2; (5.5, 1) len 1 -> √0.5; (6.5, 1) len 1 -> √2.5; (5, 2) len 2 -> 0
+    got = sorted(zip(np.round(d, 9), np.round(w, 9)))
+    assert got == sorted([(0.0, 2.0), (round(math.sqrt(0.5), 9), 1.0), (2.0, 1.0), (round(math.sqrt(2.5), 9), 1.0)])
+    # share of the cut's length within 0.75 mm of the other cut: (2 + 1) / 5
+    assert w[d < 0.75].sum() / w.sum() == pytest.approx(3 / 5)
+    assert directional_cut_discrepancy(m, pred, gt) == pytest.approx(np.average(d, weights=w))
+    none = np.zeros(m.n_faces, int)
+    d0, w0 = cut_distances(m, none, gt)
+    assert len(d0) == len(w0) == 0
+    d1, w1 = cut_distances(m, gt, none)
+    assert len(d1) == 2 and np.isinf(d1).all() and w1.sum() == pytest.approx(3.0)
 
 
 def test_dcd_identical_and_empty_cuts() -> None:

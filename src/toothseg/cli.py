@@ -84,8 +84,9 @@ def _parser() -> argparse.ArgumentParser:
 
     # --- segment --------------------------------------------------------------
     s = sub.add_parser("segment", help="label every face of scans as gingiva or an FDI tooth; writes PLY + Teeth3DS JSON")
-    s.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="scans (STL, OBJ, PLY, OFF)")
-    s.add_argument("-o", "--out", type=Path, required=True, help="output folder: STEM.ply and STEM.json per input")
+    s.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="scans (STL, OBJ, PLY, OFF) or folders of scans")
+    s.add_argument("-o", "--out", type=Path, required=True,
+                   help="output folder: STEM.ply and STEM.json per input; with folder inputs also summary.csv (resumes)")
     s.add_argument("--jaw", choices=("auto", "upper", "lower"), default="auto",
                    help="auto (default) detects it from the geometry; a given jaw always wins")
     s.add_argument("--model", type=Path, default=None, help="model directory (default: the bundled model)")
@@ -94,41 +95,44 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--viewer", action="store_true",
                    help="also write STEM.html: interactive 3D view (offline), hover shows FDI and confidence, "
                         "legend hides/shows teeth")
+    s.add_argument("--recursive", action="store_true", help="folder inputs: also their sub-folders (mirrored in OUT)")
+    s.add_argument("--workers", type=int, default=1, help="parallel processes (default 1: in this process)")
+    s.add_argument("--executor", choices=("local", "dask"), default="local",
+                   help="local (default) process pool, or dask: a Dask distributed cluster (needs --scheduler)")
+    s.add_argument("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786")
     s.set_defaults(func=_cmd_segment)
 
     return p
 
 
 def _cmd_segment(args: argparse.Namespace) -> int:
+    from collections import Counter
+
     from rich.console import Console
-    from rich.progress import Progress
 
-    from .pipeline import Segmenter, segment_file
+    from .batch import SUMMARY, Row, run_batch
 
-    segmenter = Segmenter(model=args.model)
-    failed = 0
-    with Progress(console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task("segment", total=len(args.inputs))
-        for path in args.inputs:
-            def show(stage: str, name: str = path.name) -> None:
-                bar.update(task, description=f"{name}: {stage}")
+    err = Console(stderr=True, markup=False, highlight=False, soft_wrap=True)
 
-            try:
-                seg, written = segment_file(path, args.out, segmenter, args.jaw, show, args.render, args.viewer)
-            except Exception as e:  # one line per failed file, never a traceback; the other files go on
-                failed += 1
-                msg = str(e) if isinstance(e, InputError) else f"{path}: could not segment ({type(e).__name__}: {e})"
-                bar.console.print(f"toothseg: error: {' '.join(msg.split())}", style="red", markup=False,
-                                  highlight=False, soft_wrap=True)
-                bar.advance(task)
-                continue
-            bar.advance(task)
-            for repair in seg.repairs:
-                bar.console.print(f"toothseg: note: {path}: {repair}", markup=False, highlight=False, soft_wrap=True)
-            secs = sum(seg.timings.values())
-            print(f"{path}: {seg.jaw} jaw, teeth {' '.join(map(str, seg.teeth))} "
-                  f"({secs:.1f} s) -> {', '.join(map(str, written))}", flush=True)
-    return 2 if failed else 0
+    def report(row: Row) -> None:
+        if row.status == "error":
+            err.print(f"toothseg: error: {row.error}", style="red")
+        elif row.status == "ok":
+            for repair in row.warnings:
+                err.print(f"toothseg: note: {row.path}: {repair}")
+            print(f"{row.path}: {row.jaw} jaw, teeth {' '.join(map(str, row.teeth))} "
+                  f"({row.seconds:.1f} s) -> {', '.join(str(args.out / o) for o in row.outputs)}", flush=True)
+
+    folders = any(p.is_dir() for p in args.inputs)
+    rows = run_batch(args.inputs, args.out, workers=args.workers, executor=args.executor, scheduler=args.scheduler,
+                     jaw=args.jaw, model=args.model, recursive=args.recursive,
+                     summary=args.out / SUMMARY if folders else None, on_row=report,
+                     render=args.render, viewer=args.viewer)
+    n = Counter(r.status for r in rows)
+    if folders:
+        print(f"{len(rows)} scans: {n['ok']} segmented, {n['skipped']} done before, {n['error']} failed; "
+              f"{args.out / SUMMARY}")
+    return 2 if n["error"] else 0
 
 
 def _cmd_features(args: argparse.Namespace) -> int:

@@ -38,6 +38,7 @@ __all__ = [
     "teeth_gingiva_accuracy",
     "tooth_overlaps",
     "boundary_edges",
+    "cut_distances",
     "directional_cut_discrepancy",
     "cut_discrepancy",
     "challenge_metrics",
@@ -136,6 +137,23 @@ def boundary_edges(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return 0.5 * (a + b), np.linalg.norm(b - a, axis=1)
 
 
+def cut_distances(mesh: Mesh, labels_1: np.ndarray, labels_2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from every point of the cut C1 of ``labels_1`` to the cut C2 of ``labels_2``, mm.
+
+    Returns ``(d, w)``, one entry per edge of C1 (:func:`boundary_edges`): ``d`` the Euclidean
+    distance from its midpoint to the nearest edge midpoint of C2 and ``w`` its length, the
+    weight of that point along the cut (see :func:`directional_cut_discrepancy`, their weighted
+    mean, and Table 9, their distribution). An empty C1 gives empty arrays; an empty C2 under a
+    non-empty C1 gives ``d = inf`` everywhere.
+    """
+    m1, w1 = boundary_edges(mesh, labels_1)
+    m2, _ = boundary_edges(mesh, labels_2)
+    if len(m1) == 0 or len(m2) == 0:
+        return np.full(len(m1), math.inf), w1
+    d, _ = cKDTree(m2).query(m1)
+    return d, w1
+
+
 def directional_cut_discrepancy(mesh: Mesh, labels_1: np.ndarray, labels_2: np.ndarray) -> float:
     """DCD(S1 ⇒ S2) in mm (Chen, Golovinskiy & Funkhouser 2009, paper ref. [28]).
 
@@ -144,7 +162,8 @@ def directional_cut_discrepancy(mesh: Mesh, labels_1: np.ndarray, labels_2: np.n
     are the label-changing mesh edges (:func:`boundary_edges`); each edge of C1 is represented by
     its midpoint and weighted by its length (the discrete version of "all points along the cut",
     so the value does not depend on how finely the cut is tessellated), and ``d`` is the
-    **Euclidean** distance to the nearest edge midpoint of C2 (scipy ``cKDTree``). Euclidean
+    **Euclidean** distance to the nearest edge midpoint of C2 (scipy ``cKDTree``;
+    :func:`cut_distances` gives the per-edge values). Euclidean
     rather than geodesic: the cuts being compared lie within a fraction of a millimetre of each
     other, where the two agree, and an approximate geodesic solver (heat method) would add an
     error of the order of the edge length, larger than the paper's DCD values (~0.09 mm).
@@ -154,13 +173,11 @@ def directional_cut_discrepancy(mesh: Mesh, labels_1: np.ndarray, labels_2: np.n
     Empty cuts: both empty gives 0.0; exactly one empty gives ``inf`` (a cut that is missing
     entirely is infinitely far from the other), in either direction.
     """
-    m1, w1 = boundary_edges(mesh, labels_1)
-    m2, _ = boundary_edges(mesh, labels_2)
-    if len(m1) == 0 and len(m2) == 0:
-        return 0.0
-    if len(m1) == 0 or len(m2) == 0:
+    d, w1 = cut_distances(mesh, labels_1, labels_2)
+    if len(d) == 0:
+        return 0.0 if len(boundary_edges(mesh, labels_2)[0]) == 0 else math.inf
+    if np.isinf(d).any():
         return math.inf
-    d, _ = cKDTree(m2).query(m1)
     return float(np.average(d, weights=w1)) if w1.sum() > 0 else float(d.mean())
 
 
