@@ -1,11 +1,11 @@
 """Broken inputs, made here in tmp_path: each gets a documented repair or one error line and a
 non-zero exit from ``toothseg segment`` — never a traceback, a changed input or a partial output.
-
-(A 2M-face scan is left out: it would take minutes, too slow for the suite.)
+A 2M-face scan is not an error: it is segmented at full resolution (the slowest test here).
 """
 
 from __future__ import annotations
 
+import hashlib
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from toothseg.errors import InputError
 from toothseg.io import read_scan, write_mesh, write_ply
 from toothseg.mesh import Mesh
+from toothseg.metrics import face_accuracy
 from toothseg.synth import make_arch
 from toothseg.validate import MIN_FACES, check_scan
 
@@ -288,3 +289,28 @@ def test_mesh_construction_invariants(seed: int, nv: int, nf: int) -> None:
         assert ea & eb
     with pytest.raises(ValueError):
         Mesh(mesh.vertices, np.concatenate([mesh.faces, [[0, 1, nv]]]))
+
+
+def test_two_million_face_scan_is_segmented(tmp_path: Path) -> None:
+    """An 8k-face arch subdivided four times (2,048,000 faces, exact labels carried to the children):
+    labelled on every face in input order, accurately, input unchanged."""
+    arch = make_arch("upper", n_faces=8000, seed=1)
+    v, f, gt = arch.mesh.vertices, arch.mesh.faces, arch.labels
+    for _ in range(4):
+        v, f, index = trimesh.remesh.subdivide(v, f, return_index=True)
+        parent = np.empty(len(f), dtype=np.int64)
+        for k, new in index.items():
+            parent[new] = k
+        gt = gt[parent]
+    big = Mesh(v, f)
+    assert big.n_faces > 2_000_000
+    src = tmp_path / "big.ply"
+    write_ply(src, big)
+    digest = hashlib.sha256(src.read_bytes()).hexdigest()
+    r = subprocess.run([sys.executable, "-m", "toothseg.cli", "segment", str(src), "-o", str(tmp_path / "out")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert hashlib.sha256(src.read_bytes()).hexdigest() == digest
+    res = read_scan(tmp_path / "out" / "big.ply")
+    np.testing.assert_array_equal(res.mesh.faces, big.faces)
+    assert face_accuracy(big, res.face_labels, gt) > 0.9
