@@ -45,7 +45,8 @@ def _raw_ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
 
 
 def _corpus(root: Path) -> tuple[dict[str, Path], dict[str, Path]]:
-    """(error cases, repair cases): name → file."""
+    """(error cases, repair cases): name → file. Every stem differs: two inputs of one stem would
+    write the same outputs, and the second is refused for that (tests/test_batch.py)."""
     rng = np.random.default_rng(0)
     tmp = root / "scratch.ply"
     good_ply = _ply_bytes(ARCH, tmp)
@@ -61,12 +62,12 @@ def _corpus(root: Path) -> tuple[dict[str, Path], dict[str, Path]]:
     flat[:, 1], flat[:, 2] = 1, 2  # every face is the same line segment (three collinear points)
     files = {
         "empty.ply": b"",
-        "truncated.ply": good_ply[: len(good_ply) // 2],
-        "truncated.stl": stl[: len(stl) // 3 + 7],
-        "garbage.ply": rng.bytes(4000),
-        "garbage.stl": rng.bytes(4000),
-        "garbage.obj": rng.bytes(4000),
-        "garbage.off": b"OFF\n" + rng.bytes(4000),
+        "truncated_ply.ply": good_ply[: len(good_ply) // 2],
+        "truncated_stl.stl": stl[: len(stl) // 3 + 7],
+        "garbage_ply.ply": rng.bytes(4000),
+        "garbage_stl.stl": rng.bytes(4000),
+        "garbage_obj.obj": rng.bytes(4000),
+        "garbage_off.off": b"OFF\n" + rng.bytes(4000),
         "ply_named.stl": good_ply,
         "scan.xyz": good_ply,
         "nan.ply": _ply_bytes(Mesh(v_nan, ARCH.faces), tmp),
@@ -105,12 +106,12 @@ def _corpus(root: Path) -> tuple[dict[str, Path], dict[str, Path]]:
 # what the error line says for each case
 EXPECTED_ERROR = {
     "empty.ply": "the file is empty",
-    "truncated.ply": "not a readable PLY",
-    "truncated.stl": "truncated or damaged binary STL",
-    "garbage.ply": "not a readable PLY mesh (no 'ply' header line)",
-    "garbage.stl": "truncated or damaged binary STL",
-    "garbage.obj": "not a readable OBJ mesh (UnicodeDecodeError",
-    "garbage.off": "not a readable OFF mesh (UnicodeDecodeError",
+    "truncated_ply.ply": "not a readable PLY",
+    "truncated_stl.stl": "truncated or damaged binary STL",
+    "garbage_ply.ply": "not a readable PLY mesh (no 'ply' header line)",
+    "garbage_stl.stl": "truncated or damaged binary STL",
+    "garbage_obj.obj": "not a readable OBJ mesh (UnicodeDecodeError",
+    "garbage_off.off": "not a readable OFF mesh (UnicodeDecodeError",
     "ply_named.stl": "a PLY file named '.stl'; give it the right extension",
     "scan.xyz": "unsupported format",
     "nan.ply": "NaN or infinite",
