@@ -1,11 +1,11 @@
 """The experiments of the paper's section 5 (Xu et al. 2018), on our data, in one command.
 
 - Table 3: network variants, raw (pre-optimisation) 17-label accuracy on the test split per jaw
-  (models given by ``--models``, else the bundled model plus the variants trained here).
+  (models given by ``--models``, else both bundled models plus the variants trained here).
 - Table 4 (+ Table 5's mean error) and Fig. 10: boundary-aware vs uniform simplification on
   synthetic full-resolution upper arches (exact labels), simplified at each ratio; networks
   trained on a small and a large training set of them; TGCNN/TTCNN and the whole pipeline.
-- Tables 6, 7, 9: one pass of the bundled model through :class:`toothseg.pipeline.Segmenter`
+- Tables 6, 7, 9: one pass of the bundled two-level CNN (the paper's method) through :class:`toothseg.pipeline.Segmenter`
   over the shared test split (``benchmarks/segment.py``): accuracy before/after label
   optimisation, DCD before/after the full-resolution refinement, boundary error distribution.
 - Fig. 9: accuracy vs the number of training scans (cached real features, nested random subsets
@@ -53,6 +53,7 @@ from toothseg.io.atomic import atomic_path
 from toothseg.mesh import Mesh
 from toothseg.metrics import cut_discrepancy, cut_distances, face_accuracy, teeth_gingiva_accuracy
 from toothseg.nets import NetBundle, default_model_dir, load_model, teeth_type_probabilities
+from toothseg.nets.predict import BUNDLED
 from toothseg.nets.evaluate import evaluate_sets
 from toothseg.nets.recipe import load_sets, prepare, train_variant
 from toothseg.nets.train import FaceSet
@@ -73,6 +74,7 @@ JAWS = ("upper", "lower")
 TABLE4_RATIO = 0.2  # the paper's Table 4 ratio
 T3_VARIANTS = ("guo", "guo-coord", "wlf", "nn")
 BINS = (0.25, 0.5)  # Table 9: [0, 0.25), [0.25, 0.5), [0.5, inf) mm
+PASS_MODEL = "two-level"  # the bundled model of Tables 6, 7, 9: the paper's CNNs
 console = Console(stderr=True)
 
 
@@ -202,7 +204,7 @@ def _training(meta: dict) -> str:
 # --- Table 3 --------------------------------------------------------------------------------
 def run_table3(ctx: Context) -> dict:
     b = ctx.budget
-    dirs = [Path(d) for d in ctx.args.models] if ctx.args.models else [default_model_dir()]
+    dirs = [Path(d) for d in ctx.args.models] if ctx.args.models else [default_model_dir(n) for n in BUNDLED]
     if not ctx.args.models:
         for v in T3_VARIANTS:
             log(f"Table 3: training {v} ({b.t3_epochs or 'default'} epochs × {b.t3_faces} faces/scan)")
@@ -215,8 +217,9 @@ def run_table3(ctx: Context) -> dict:
         bundle = load_model(d)
         log(f"Table 3: evaluating {d} ({bundle.variant})")
         row = {"dir": str(d), "variant": bundle.variant, "training": _training(bundle.meta),
-               "bundled": d.resolve() == default_model_dir().resolve(), "raw": _net_accuracy(ctx, bundle)}
-        if b.t3_final:
+               "bundled": next((n for n in BUNDLED if d.resolve() == default_model_dir(n).resolve()), ""),
+               "raw": _net_accuracy(ctx, bundle)}
+        if b.t3_final or row["bundled"] not in ("", PASS_MODEL):  # PASS_MODEL's comes from Tables 6, 7, 9
             row["final"] = _final_accuracy(ctx, bundle)
         rows.append(row)
     return {"rows": rows}
@@ -261,12 +264,12 @@ class _Subdivided(Sequence[Item]):
 
 
 def run_pass(ctx: Context) -> dict:
-    seg = Segmenter()
+    seg = Segmenter(model=default_model_dir(PASS_MODEL))
     out = {}
     for res, items in (("native", None), ("subdivided", _Subdivided(SharedDataset(ctx.args.data, split="test")))):
         if res == "subdivided" and not ctx.budget.t7_subdivided:
             continue
-        log(f"Tables 6/7/9: bundled model over the test split ({res} resolution)")
+        log(f"Tables 6/7/9: bundled {PASS_MODEL} model over the test split ({res} resolution)")
         out[res] = segment_pass(ctx.args.data, ["test"], seg, items=items, extra=_pass_row)["rows"]
     return out
 
@@ -438,13 +441,13 @@ def render_table3(res: dict, pass_res: dict | None) -> list[str]:
         raw, paper_name = r["raw"], PAPER_NAME.get(r["variant"], r["variant"])
         shown.add(paper_name)
         pu, pl = PAPER_T3.get(paper_name, (None, None))
-        cells = [f"`{r['dir'] if not r['bundled'] else 'bundled'}`", f"{r['variant']} ({paper_name})", r["training"],
+        cells = [f"bundled `{r['bundled']}`" if r["bundled"] else f"`{r['dir']}`", f"{r['variant']} ({paper_name})", r["training"],
                  _vs(_pct(raw["upper"]["fdi"]), pu), _vs(_pct(raw["lower"]["fdi"]), pl),
                  f"{_pct(raw['upper']['teeth'])} / {_pct(raw['lower']['teeth'])}",
                  f"{_pct(raw['upper']['type'])} / {_pct(raw['lower']['type'])}"]
         if final_col:
             f = r.get("final")
-            if f is None and r["bundled"] and pass_res is not None:
+            if f is None and r["bundled"] == PASS_MODEL and pass_res is not None:
                 f = _by_jaw(pass_res["data"]["native"], ("refined",))
             cells.append(f"{_pct(f['upper']['refined'])} / {_pct(f['lower']['refined'])}" if f else "—")
         lines.append("| " + " | ".join(cells) + " |")
@@ -603,7 +606,9 @@ def _budget_notes() -> list[str]:
         "the last column is the whole pipeline. LeNet and GR-DNN are not implemented. "
         f"quick: {q.eval_faces:,} random faces per test scan (area-weighted, unbiased), the variants trained "
         f"here for {q.t3_epochs} epoch × {q.t3_faces} faces per scan unless `--models` gives trained ones; "
-        "full: all faces, recipe-default training, and the whole pipeline per model.",
+        "full: all faces, recipe-default training, and the whole pipeline per model. The two bundled models "
+        "(`default`: the hierarchy with MLPs, `nn`; `two-level`: the Table 1 CNNs) are trained for 6 + 8 epochs "
+        "× 1,500 faces per scan in every budget; their whole-pipeline column is always filled.",
         f"- **Table 4 / Fig. 10**: synthetic upper arches (`toothseg.synth.make_arch`, exact labels, seeded "
         "crowding / contacts / noise / a missing premolar or molar), not real scans. "
         f"quick: {q.synth_faces:,}-face arches, ratios {', '.join(map(str, q.ratios))}, {q.synth_train[0]} and "
@@ -615,7 +620,7 @@ def _budget_notes() -> list[str]:
         "every ratio. Training targets on a simplified mesh are the exact labels carried over by nearest face; "
         "TGCNN/TTCNN are scored after carrying the raw prediction back to the full-resolution arch "
         "(TGCNN over all faces, TTCNN over the true tooth faces), like Final.",
-        "- **Tables 6, 7, 9**: the bundled model (two-level CNN, 130 train scans) through `Segmenter` on the 41 "
+        "- **Tables 6, 7, 9**: the bundled `two-level` model (the paper's CNNs, 130 train scans) through `Segmenter` on the 41 "
         "test scans. Table 6: \"CNN prediction\" = argmax of both nets (type net only where TGCNN says tooth), "
         "\"label optimisation\" = after the two graph cuts (Eq. 8–9); TTCNN accuracy is over the faces that are "
         "teeth in both the truth and the labelling. Table 7: before = after label optimisation and numbering "

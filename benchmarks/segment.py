@@ -6,7 +6,7 @@ refinement), and for the final labels teeth/gingiva accuracy, mean tooth IoU, FD
 identification rate and mean DCD. Speed: one 16k-face shared scan and one 250k-face synthetic
 arch, per stage.
 
-Run: ``nice .venv/bin/python benchmarks/segment.py [--splits val test] [--speed-only]``
+Run: ``nice .venv/bin/python benchmarks/segment.py [--splits val test] [--speed-only] [--model DIR]``
 Prints Markdown tables for docs/RESULTS.md.
 """
 
@@ -89,9 +89,10 @@ def main() -> None:
     ap.add_argument("--splits", nargs="+", default=["val", "test"])
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--json", default=None, help="also write the per-scan rows here")
+    ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
     args = ap.parse_args()
     root = find_shared_data()
-    segmenter = Segmenter()
+    segmenter = Segmenter(model=args.model)
     print(speed(root, segmenter))
     if args.speed_only or root is None:
         return

@@ -212,6 +212,18 @@ def test_bundled_model(tmp_path) -> None:
     assert np.isfinite(p_teeth).all() and np.isfinite(p_type).all()
 
 
+def test_bundled_models_by_name(tmp_path, monkeypatch) -> None:
+    """``default`` is the MLP hierarchy, ``two-level`` the paper's CNNs; a name is a bundled model
+    unless a folder of that name exists where it is given."""
+    assert load_model().variant == "nn" and load_model("default").variant == "nn"
+    paper = load_model("two-level")
+    assert paper.variant == "two-level" and all(isinstance(n, TableOneCNN) for n in paper.nets.values())
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "two-level").mkdir()
+    with pytest.raises(InputError, match="no trained model"):
+        load_model("two-level")
+
+
 def test_cli_train_end_to_end(tmp_path) -> None:
     """`toothseg train` on a miniature data folder (synthetic arches written as PLY + manifest),
     with the feature cache pre-filled with stand-in features for the canonical meshes."""

@@ -56,7 +56,9 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train TGCNN + TTCNN (or a Table 3 variant) on the shared scans' train split")
     t.add_argument("--data", type=Path, required=True, help="shared data folder (manifest.csv with splits)")
     t.add_argument("--out", type=Path, required=True, help="model directory to write (checkpoints, weights, meta.json)")
-    t.add_argument("--variant", default="two-level", help="two-level (default), guo, guo-coord, wlf or nn")
+    t.add_argument("--variant", default="nn",
+                   help="nn (default: the bundled model's recipe, MLP hierarchy), two-level (the paper's CNNs), "
+                        "guo, guo-coord or wlf")
     t.add_argument("--epochs", type=int, default=None, help="maximum epochs per network (default: per task)")
     t.add_argument("--faces-per-scan", type=int, default=1500, help="faces drawn per training scan and epoch")
     t.add_argument("--cache", type=Path, default=None,
@@ -89,7 +91,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="output folder: STEM.ply and STEM.json per input; with folder inputs also summary.csv (resumes)")
     s.add_argument("--jaw", choices=("auto", "upper", "lower"), default="auto",
                    help="auto (default) detects it from the geometry; a given jaw always wins")
-    s.add_argument("--model", type=Path, default=None, help="model directory (default: the bundled model)")
+    s.add_argument("--model", type=Path, default=None,
+                   help="model directory, or a bundled one: default (MLP hierarchy) or two-level (the paper's CNNs)")
     s.add_argument("--render", action="store_true",
                    help="also write STEM.png: occlusal, frontal and side views, FDI colours, low confidence hatched")
     s.add_argument("--viewer", action="store_true",

@@ -3,7 +3,7 @@ per-face probabilities handed to label optimisation (Sec. 4.4).
 
 A model directory holds ``meta.json`` (variant, feature version, tasks, training command and
 results), ``normalizer.npz`` (feature normalisation fitted on the training split) and one
-``TASK.pt`` state dict per network. The bundled model lives in ``toothseg/models/default/``.
+``TASK.pt`` state dict per network. The bundled models live in ``toothseg/models/`` (:data:`BUNDLED`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from ..features import FEATURE_VERSION, N_FEATURES, FeatureNormalizer, compute_f
 from ..mesh import Mesh
 from .models import ARCHITECTURES, build_net, class_probabilities
 
-__all__ = ["NetBundle", "default_model_dir", "save_model", "load_model", "teeth_type_probabilities", "predict_proba"]
+__all__ = ["BUNDLED", "NetBundle", "default_model_dir", "save_model", "load_model", "teeth_type_probabilities", "predict_proba"]
 
 
 @dataclass
@@ -41,9 +41,14 @@ class NetBundle:
         return {task: class_probabilities(net, x) for task, net in self.nets.items()}
 
 
-def default_model_dir() -> Path:
-    """Where the bundled model is installed (package data ``toothseg/models/default``)."""
-    return Path(str(files("toothseg"))) / "models" / "default"
+BUNDLED = ("default", "two-level")
+"""Models inside the package: ``default`` (the two-level hierarchy with MLPs, variant ``nn``,
+chosen on the val split) and ``two-level`` (the paper's Table 1 CNNs); docs/RESULTS.md has both."""
+
+
+def default_model_dir(name: str = "default") -> Path:
+    """Where a bundled model is installed (package data ``toothseg/models/NAME``)."""
+    return Path(str(files("toothseg"))) / "models" / name
 
 
 def save_model(bundle: NetBundle, directory: str | Path) -> Path:
@@ -66,12 +71,15 @@ def save_model(bundle: NetBundle, directory: str | Path) -> Path:
 
 
 def load_model(path: str | Path | None = None) -> NetBundle:
-    """The networks saved in ``path`` (default: the bundled model).
+    """The networks saved in ``path`` (default: the bundled model; a name of :data:`BUNDLED`
+    that is not a folder here means that bundled model).
 
     Raises :class:`~toothseg.errors.InputError` when the directory holds no model or when the
     model was trained on another feature version than the one this toothseg computes.
     """
     d = Path(path) if path is not None else default_model_dir()
+    if path is not None and str(path) in BUNDLED and not d.exists():
+        d = default_model_dir(str(path))
     meta_file = d / "meta.json"
     if not meta_file.is_file():
         raise InputError(f"no trained model in {d} (meta.json missing); train one with `toothseg train`")
