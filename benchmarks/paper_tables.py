@@ -66,9 +66,9 @@ from toothseg.synth import make_arch
 REPO = Path(__file__).resolve().parents[1]
 MARK_START, MARK_END = "<!-- paper_tables:start -->", "<!-- paper_tables:end -->"
 TABLES = ("table3", "table4", "table6", "table7", "table9", "fig9", "fig10")
-#: experiment that produces each table (one JSON per experiment)
-EXPERIMENT = {"table3": "table3", "table4": "synth", "fig10": "synth", "table6": "pass", "table7": "pass",
-              "table9": "pass", "fig9": "fig9"}
+#: experiments that produce each table (one JSON per experiment)
+EXPERIMENT = {"table3": ("table3",), "table4": ("synth", "real4"), "fig10": ("synth",), "table6": ("pass",),
+              "table7": ("pass",), "table9": ("pass",), "fig9": ("fig9",)}
 MODES = ("boundary", "uniform")
 JAWS = ("upper", "lower")
 TABLE4_RATIO = 0.2  # the paper's Table 4 ratio
@@ -411,7 +411,40 @@ def run_synth(ctx: Context) -> dict:
     return {"variant": b.synth_variant, "n_test": b.synth_test, "n_val": b.synth_val, "cells": cells}
 
 
-RUNNERS = {"table3": run_table3, "pass": run_pass, "fig9": run_fig9, "synth": run_synth}
+def _real4_row(item: Item, seg: Segmentation) -> dict:
+    m, g, cnn = item.mesh, item.labels, seg.stages["cnn"]
+    return {"jaw": item.jaw, "tg": teeth_gingiva_accuracy(m, cnn, g), "tt": _type_accuracy(m, cnn, g),
+            "dcd": cut_discrepancy(m, seg.labels, g)["dcd_mean"]}
+
+
+def run_real4(ctx: Context) -> dict:
+    """Table 4 on real geometry: the test scans subdivided 1-to-4 (40k–64k faces), simplified to the
+    networks' 16k faces boundary-aware or uniformly at inference (the bundled default model was
+    trained on the scans as they are), raw networks and final labels scored at full resolution."""
+    items = _Subdivided(SharedDataset(ctx.args.data, split="test"))
+    out = {}
+    for mode in MODES:
+        log(f"Table 4 (real): bundled default model, {mode} simplification of the subdivided test scans")
+        out[mode] = segment_pass(ctx.args.data, ["test"], Segmenter(simplify_mode=mode), items=items,
+                                 extra=_real4_row)["rows"]
+    return out
+
+
+def render_real4(res: dict) -> list[str]:
+    d = res["data"]
+    lines = ["*Test scans subdivided 1-to-4, simplified to 16k faces at inference by each mode, bundled "
+             "default model; ours (the paper's large-set columns, models trained per mode)*", "",
+             "| mode | scans | TGCNN (raw) | TTCNN (raw) | Final | mean error, mm (Table 5) |", "|---|---|---|---|---|---|"]
+    for mode in MODES:
+        a = _by_jaw(d[mode], ("tg", "tt", "refined", "dcd"))["all"]
+        p = PAPER_T4[("large", mode)]
+        dcd = _vs(f"{a['dcd']:.4f}", p["dcd"], mm=True)
+        lines.append(f"| {mode} | {a['scans']} | {_vs(_pct(a['tg']), p['tg'])} | {_vs(_pct(a['tt']), p['tt'])} | "
+                     f"{_vs(_pct(a['refined']), p['final'])} | {dcd} |")
+    return lines
+
+
+RUNNERS = {"table3": run_table3, "pass": run_pass, "fig9": run_fig9, "synth": run_synth, "real4": run_real4}
 
 
 # --- rendering ------------------------------------------------------------------------------
@@ -659,6 +692,8 @@ def render(results: dict[str, dict], docs: Path) -> str:
     block("Table 3: network variants (test split, raw networks)", "table3", t3)
     t4, f10 = render_synth(results["synth"]) if "synth" in results else ([], [])
     block("Table 4 (and Table 5): boundary-aware vs uniform simplification (synthetic)", "synth", t4)
+    block("Table 4 on real scans: boundary-aware vs uniform simplification at inference", "real4",
+          render_real4(results["real4"]) if "real4" in results else [])
     p = render_pass(pass_res) if pass_res else {"table6": [], "table7": [], "table9": []}
     block("Table 6: label optimisation (test split)", "pass", p["table6"])
     block("Table 7: DCD before / after the full-resolution refinement, mm (test split)", "pass", p["table7"])
@@ -723,7 +758,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     command = "python benchmarks/paper_tables.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     ctx = Context(args, command)
-    experiments = list(dict.fromkeys(EXPERIMENT[t] for t in (args.only or TABLES)))
+    experiments = list(dict.fromkeys(e for t in (args.only or TABLES) for e in EXPERIMENT[t]))
     folder = args.out / "results"
     folder.mkdir(parents=True, exist_ok=True)
     try:
