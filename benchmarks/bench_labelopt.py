@@ -25,7 +25,7 @@ from toothseg.mesh import Mesh
 from toothseg.metrics import cut_discrepancy, face_accuracy, tooth_overlaps
 from toothseg.orient import canonical_frame
 from toothseg.refine import fuzzy_refine, refine_full_resolution, smooth_boundaries
-from toothseg.simplify import backproject
+from toothseg.simplify import backproject, subdivide
 from toothseg.simnet import simulate_probabilities
 from toothseg.synth import make_arch
 from toothseg.teeth import DEFAULT_BREADTH, breadth_statistics, number_teeth, split_sticky, tooth_instances
@@ -36,19 +36,6 @@ def _scans(split: str):
     if root is None:
         sys.exit("../shared/data not present")
     return [(e.file, read_scan(root / e.file)) for e in read_manifest(root) if e.split == split]
-
-
-def _subdivide(mesh: Mesh, labels: np.ndarray, times: int) -> tuple[Mesh, np.ndarray]:
-    import trimesh
-
-    v, f, lab = mesh.vertices, mesh.faces, labels
-    for _ in range(times):
-        v, f, index = trimesh.remesh.subdivide(v, f, return_index=True)
-        parent = np.empty(len(f), dtype=np.int64)
-        for k, new in index.items():
-            parent[new] = k
-        lab = lab[parent]
-    return Mesh(v, f), lab
 
 
 def _decimate(mesh: Mesh, n_faces: int) -> Mesh:
@@ -87,7 +74,7 @@ def bench_cut() -> None:
 def bench_time() -> None:
     _, s = _scans("val")[0]
     for times in (0, 2):
-        m, g = _subdivide(s.mesh, s.face_labels, times)
+        m, g = subdivide(s.mesh, times, s.face_labels)
         classes = np.unique(g)
         p17 = simulate_probabilities(m, g, classes, noise=1.5, smoothing=8, seed=0)
         p2 = simulate_probabilities(m, (g > 0).astype(np.int64), np.array([0, 1]), noise=1.5,
@@ -154,7 +141,7 @@ def bench_refine() -> None:
         for _, s in track(_scans("val"), description=f"refine, {4**times}x faces"):
             co = _decimate(s.mesh, 4000)
             coarse_labels = backproject(s.mesh, co, s.face_labels)
-            m, g = _subdivide(s.mesh, s.face_labels, times)
+            m, g = subdivide(s.mesh, times, s.face_labels)
             rows.append(_refine_rows(m, g, backproject(co, m, coarse_labels)))
         _print_refine(f"refine decimated 4000 -> original x{4**times}", rows, time.perf_counter() - t0)
 

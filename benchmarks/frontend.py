@@ -23,7 +23,7 @@ import numpy as np
 from toothseg.mesh import Mesh
 from toothseg.orient import canonical_frame, detect_jaw
 from toothseg.regions import BOUNDARY, GINGIVA, TEETH, rough_regions
-from toothseg.simplify import REGION_WEIGHTS, Simplifier, backproject, quality_from_weights
+from toothseg.simplify import REGION_WEIGHTS, Simplifier, backproject, quality_from_weights, subdivide
 from toothseg.synth import make_arch
 
 
@@ -75,8 +75,6 @@ def _pymeshlab(mesh: Mesh, target: int, q: np.ndarray | None, selected: np.ndarr
 def _subdivided_shared(name: str, noise: float = 0.0, times: int = 2) -> tuple[Mesh, np.ndarray] | None:
     """A shared scan in its canonical frame, 1-to-4 subdivided ``times`` times (labels follow
     faces), plus seeded Gaussian vertex noise of ``noise`` mm (a raw scan is never exactly flat)."""
-    import trimesh
-
     from toothseg.data import find_shared_data
     from toothseg.io import read_scan
 
@@ -85,16 +83,11 @@ def _subdivided_shared(name: str, noise: float = 0.0, times: int = 2) -> tuple[M
         return None
     scan = read_scan(root / name)
     m = canonical_frame(scan.mesh).apply(scan.mesh)
-    v, f, lab = m.vertices, m.faces, scan.face_labels
-    for _ in range(times):
-        v, f, index = trimesh.remesh.subdivide(v, f, return_index=True)  # {parent: its new faces}
-        parent = np.empty(len(f), dtype=np.int64)
-        for k, new in index.items():
-            parent[new] = k
-        lab = lab[parent]
+    fine, lab = subdivide(m, times, scan.face_labels)
+    v = fine.vertices
     if noise > 0:
         v = v + np.random.default_rng(0).normal(0.0, noise, v.shape)
-    return Mesh(v, f), lab
+    return Mesh(v, fine.faces), lab
 
 
 def simplification(name: str, m: Mesh, labels: np.ndarray, target: int) -> None:

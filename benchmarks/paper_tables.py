@@ -29,7 +29,6 @@ import argparse
 import json
 import math
 import shlex
-import subprocess
 import sys
 import time
 from collections.abc import Iterable, Sequence
@@ -40,7 +39,6 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-from bench_labelopt import _subdivide  # benchmarks/ is sys.path[0] when run as a script
 from rich.console import Console
 from rich.progress import Progress
 from segment import accuracy as segment_pass
@@ -55,12 +53,12 @@ from toothseg.metrics import cut_discrepancy, cut_distances, face_accuracy, teet
 from toothseg.nets import NetBundle, default_model_dir, load_model, teeth_type_probabilities
 from toothseg.nets.predict import BUNDLED
 from toothseg.nets.evaluate import evaluate_sets
-from toothseg.nets.recipe import load_sets, prepare, train_variant
+from toothseg.nets.recipe import git_commit, load_sets, prepare, train_variant
 from toothseg.nets.train import FaceSet
 from toothseg.orient import canonical_frame
 from toothseg.pipeline import Segmentation, Segmenter
 from toothseg.regions import rough_regions
-from toothseg.simplify import Simplifier, backproject
+from toothseg.simplify import Simplifier, backproject, subdivide
 from toothseg.synth import make_arch
 
 REPO = Path(__file__).resolve().parents[1]
@@ -260,7 +258,7 @@ class _Subdivided(Sequence[Item]):
 
     def __getitem__(self, i: int) -> Item:  # type: ignore[override]
         it = self.ds[i]
-        return Item(it.name, *_subdivide(it.mesh, it.labels, 1), it.jaw, it.source, it.split)
+        return Item(it.name, *subdivide(it.mesh, 1, it.labels), it.jaw, it.source, it.split)
 
 
 def run_pass(ctx: Context) -> dict:
@@ -720,11 +718,6 @@ def write_section(results_md: Path, section: str) -> None:
 
 
 # --- main -----------------------------------------------------------------------------------
-def _git_commit() -> str:
-    out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True)
-    return out.stdout.strip() or "unknown"
-
-
 def _load_results(folder: Path) -> dict[str, dict]:
     return {p.stem: json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))}
 
@@ -765,7 +758,7 @@ def main(argv: list[str] | None = None) -> int:
         for exp in experiments:
             t0 = time.perf_counter()
             data = RUNNERS[exp](ctx)
-            res = {"budget": ctx.budget.name, "command": command, "commit": _git_commit(),
+            res = {"budget": ctx.budget.name, "command": command, "commit": git_commit() or "unknown",
                    "seconds": time.perf_counter() - t0, "date": time.strftime("%Y-%m-%d %H:%M"), "data": data}
             with atomic_path(folder / f"{exp}.json") as tmp:
                 tmp.write_text(json.dumps(res, indent=1, default=float) + "\n")

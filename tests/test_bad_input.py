@@ -20,6 +20,7 @@ from toothseg.errors import InputError
 from toothseg.io import read_scan, write_mesh, write_ply
 from toothseg.mesh import Mesh
 from toothseg.metrics import face_accuracy
+from toothseg.simplify import subdivide
 from toothseg.synth import make_arch
 from toothseg.validate import MIN_FACES, check_scan
 
@@ -296,14 +297,7 @@ def test_two_million_face_scan_is_segmented(tmp_path: Path) -> None:
     """An 8k-face arch subdivided four times (2,048,000 faces, exact labels carried to the children):
     labelled on every face in input order, accurately, input unchanged."""
     arch = make_arch("upper", n_faces=8000, seed=1)
-    v, f, gt = arch.mesh.vertices, arch.mesh.faces, arch.labels
-    for _ in range(4):
-        v, f, index = trimesh.remesh.subdivide(v, f, return_index=True)
-        parent = np.empty(len(f), dtype=np.int64)
-        for k, new in index.items():
-            parent[new] = k
-        gt = gt[parent]
-    big = Mesh(v, f)
+    big, gt = subdivide(arch.mesh, 4, arch.labels)
     assert big.n_faces > 2_000_000
     src = tmp_path / "big.ply"
     write_ply(src, big)

@@ -7,7 +7,9 @@ import pytest
 
 from toothseg.mesh import Mesh
 from toothseg.regions import BOUNDARY, GINGIVA, rough_regions
-from toothseg.simplify import DEFAULT_TARGET_FACES, Simplifier, backproject, quality_from_weights, simplify, upsample
+from toothseg.simplify import (
+    DEFAULT_TARGET_FACES, Simplifier, backproject, quality_from_weights, simplify, subdivide, upsample,
+)
 from toothseg.synth import make_arch
 
 
@@ -127,3 +129,19 @@ def test_upsample_keeps_the_surface_and_maps_back_exactly():
     labels = backproject(a.mesh, fine, a.labels)  # every sub-face takes its parent's label
     assert np.array_equal(backproject(fine, a.mesh, labels), a.labels)
     assert upsample(fine, 10000) is fine
+
+
+def test_subdivide_carries_labels_to_the_children():
+    import trimesh
+
+    a = make_arch("lower", n_faces=2000, seed=3)
+    fine, labels = subdivide(a.mesh, 2, a.labels)
+    assert fine.n_faces == 16 * a.mesh.n_faces and len(labels) == fine.n_faces
+    v, f, index = trimesh.remesh.subdivide(a.mesh.vertices, a.mesh.faces, return_index=True)
+    parent = np.empty(len(f), dtype=np.int64)
+    for k, new in index.items():  # trimesh's own record of which parent each new face has
+        parent[new] = k
+    once, once_labels = subdivide(a.mesh, 1, a.labels)
+    assert np.array_equal(once.faces, f) and np.array_equal(once_labels, a.labels[parent])
+    assert np.array_equal(backproject(fine, a.mesh, labels), a.labels)
+    assert subdivide(a.mesh, 0, a.labels)[0] is a.mesh

@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from .mesh import Mesh
 
 __all__ = [
-    "DEFAULT_TARGET_FACES", "REGION_WEIGHTS", "Simplifier", "simplify", "upsample", "backproject", "quality_from_weights",
+    "DEFAULT_TARGET_FACES", "REGION_WEIGHTS", "Simplifier", "simplify", "subdivide", "upsample", "backproject", "quality_from_weights",
 ]
 
 DEFAULT_TARGET_FACES = 16_000
@@ -130,16 +130,27 @@ class Simplifier:
         return Mesh(out.vertex_matrix(), out.face_matrix())
 
 
-def upsample(mesh: Mesh, min_faces: int) -> Mesh:
-    """``mesh`` midpoint-subdivided (every face into 4, trimesh) until it has at least ``min_faces``
-    faces; the surface and its face order within each parent face are kept, so labels return to
-    the input by :func:`backproject`. A mesh already that fine is returned as is."""
-    from trimesh.remesh import subdivide
+def subdivide(mesh: Mesh, times: int = 1, face_values: np.ndarray | None = None) -> tuple[Mesh, np.ndarray | None]:
+    """``mesh`` midpoint-subdivided ``times`` times (every face into 4, trimesh; the 4 children of
+    face ``p`` are faces ``4p … 4p + 3``), and ``face_values`` (labels, or None) carried to the
+    children. ``times = 0`` returns the mesh itself."""
+    from trimesh.remesh import subdivide as midpoint
 
-    v, f = mesh.vertices, mesh.faces
-    while len(f) < min_faces:
-        v, f = subdivide(v, f)
-    return mesh if f is mesh.faces else Mesh(v, f)
+    v, f, vals = mesh.vertices, mesh.faces, face_values
+    for _ in range(times):
+        v, f = midpoint(v, f)
+        vals = None if vals is None else np.repeat(vals, 4, axis=0)
+    return (mesh if times == 0 else Mesh(v, f)), vals
+
+
+def upsample(mesh: Mesh, min_faces: int) -> Mesh:
+    """``mesh`` :func:`subdivide`-d until it has at least ``min_faces`` faces; the surface and its
+    face order within each parent face are kept, so labels return to the input by
+    :func:`backproject`. A mesh already that fine is returned as is."""
+    times = 0
+    while mesh.n_faces * 4**times < min_faces:
+        times += 1
+    return subdivide(mesh, times)[0]
 
 
 def simplify(mesh: Mesh, codes: np.ndarray | None = None, **params) -> Mesh:

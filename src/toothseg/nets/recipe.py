@@ -102,7 +102,8 @@ def _fit_normalizer(root: Path, cache: FeatureCache, seed: int) -> FeatureNormal
     return fit_normalizer(parts)
 
 
-def _git_commit() -> str | None:
+def git_commit() -> str | None:
+    """HEAD of the checkout toothseg runs from (None outside git), for provenance records."""
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
                              text=True, timeout=10)
@@ -175,7 +176,7 @@ def train_variant(
     rows = evaluate_sets(bundle, val, max_faces=eval_faces, seed=seed)
     bundle.meta = {
         "training_command": command,
-        "git_commit": _git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
+        "git_commit": git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
         "train_scans": len(train), "val_scans": len(val), "faces_per_scan": faces_per_scan,
         "training": training, "total_seconds": time.perf_counter() - t_start,
         "val_eval_faces_per_scan": eval_faces,
