@@ -192,3 +192,18 @@ def test_numbering_on_shared_scans(shared_data):
         fdi = number_teeth(m, tooth_type(g), _type_probs(m, g, seed=6), s.jaw)
         assert set(np.unique(fdi)) == set(np.unique(g))
         assert np.mean(fdi == g) > 0.98
+
+
+@pytest.mark.parametrize("dx", [0.0, 6.0])
+def test_symmetry_places_the_midline(dx):
+    """A type network unsure by one number everywhere (each tooth as likely type t as t + 1),
+    with the frame's x = 0 on the incisors or ``dx`` mm to one side of them: the type
+    probabilities cannot tell where the numbering starts, the mirror symmetry of the two sides can."""
+    a = make_arch("upper", n_faces=12000, seed=5, missing=(18, 28))
+    m, g = Mesh(a.mesh.vertices + [dx, 0.0, 0.0], a.mesh.faces), a.labels
+    t = tooth_type(g)
+    p = 0.5 * sum(simulate_probabilities(m, np.clip(t + k, 1, 8), np.arange(1, 9), margin=2.0, noise=0.3, seed=k + 1)
+                  for k in (0, 1))
+    p[g == 0] = 1.0 / 8
+    assert np.mean(number_teeth(m, t, p, "upper", symmetry_mm=0.0)[g > 0] == g[g > 0]) < 0.8
+    assert np.mean(number_teeth(m, t, p, "upper")[g > 0] == g[g > 0]) > 0.98

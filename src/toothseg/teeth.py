@@ -13,7 +13,8 @@ that into FDI numbers, on a mesh in the canonical frame (:mod:`toothseg.orient`)
    probabilities together) and on each side matched to types 1..8 by a monotone dynamic
    programme over their mean type probabilities, so that a missing tooth leaves a gap in the
    numbers instead of shifting its neighbours; a gap between two teeth costs a little
-   (:data:`SKIP_PENALTY`), so that an unsure type network cannot invent one.
+   (:data:`SKIP_PENALTY`), so that an unsure type network cannot invent one, and the midline
+   falls where the two sides mirror each other best (:data:`SYMMETRY_MM`).
 
 :func:`number_teeth` runs the three. :func:`fdi_probabilities` turns the two networks'
 probabilities into probabilities over the FDI labels found, for the full-resolution stage.
@@ -21,6 +22,7 @@ probabilities into probabilities over the FDI labels found, for the full-resolut
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable
 
 import numpy as np
@@ -43,6 +45,8 @@ __all__ = [
     "split_sticky",
     "arch_order",
     "SKIP_PENALTY",
+    "GAP_MM",
+    "SYMMETRY_MM",
     "match_types",
     "assign_fdi",
     "number_teeth",
@@ -63,6 +67,11 @@ DEFAULT_BREADTH: dict[str, np.ndarray] = {
 #: (docs/RESULTS.md, "FDI numbering: the cost of a gap").
 SKIP_PENALTY = -6.0
 GAP_MM = 5.0
+#: scale (mm) of the left/right symmetry term of :func:`assign_fdi`: two teeth of one type on the two
+#: sides whose distances from the midline differ by this much cost log 2; tuned on the shared val
+#: split with the gap cost above (docs/RESULTS.md, "FDI numbering"); 0 switches the term off
+SYMMETRY_MM = 3.0
+_FIRST = (None, 1, 2)  # typings tried per side in assign_fdi: free, or from a central or lateral incisor
 TAU1 = 1.4  # section 4.4: split a tooth longer than 1.4 × the mean breadth of its type
 STICKY_LAMBDA = 50.0  # appendix, Eq. 13
 _MIN_PART = 0.2  # a split whose smaller part has less than this share of the area is rejected
@@ -255,15 +264,19 @@ def arch_order(mesh: Mesh, inst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     of the teeth's y range, from +y (anterior): about 0 between the central incisors, growing in
     magnitude toward the molars, negative on the -x side.
     """
+    cx, cy = _instance_centroids(mesh, inst).T
+    teeth_y = mesh.face_centroids[inst > 0, 1]
+    y0 = 0.5 * (teeth_y.min() + teeth_y.max()) if len(teeth_y) else 0.0
+    return cx, np.arctan2(cx, cy - y0)
+
+
+def _instance_centroids(mesh: Mesh, inst: np.ndarray) -> np.ndarray:
+    """(K+1, 2) area-weighted occlusal-plane (xy) centroid of every instance (row 0 unused)."""
     k = int(inst.max()) + 1
     a = mesh.face_areas
     w = np.maximum(np.bincount(inst, weights=a, minlength=k), 1e-300)
     c = mesh.face_centroids
-    cx = np.bincount(inst, weights=a * c[:, 0], minlength=k) / w
-    cy = np.bincount(inst, weights=a * c[:, 1], minlength=k) / w
-    teeth_y = c[inst > 0, 1]
-    y0 = 0.5 * (teeth_y.min() + teeth_y.max()) if len(teeth_y) else 0.0
-    return cx, np.arctan2(cx, cy - y0)
+    return np.stack([np.bincount(inst, weights=a * c[:, d], minlength=k) / w for d in (0, 1)], axis=1)
 
 
 def match_types(
@@ -271,6 +284,7 @@ def match_types(
     weights: np.ndarray | None = None,
     repeat_penalty: float = np.log(1e-3),
     skip_penalty: float | np.ndarray = 0.0,
+    first: int | None = None,
 ) -> tuple[np.ndarray, float]:
     """Monotone assignment of tooth types to the teeth of one side, ordered from the midline.
 
@@ -280,7 +294,7 @@ def match_types(
     (a missing tooth) at ``weight × skip_penalty`` per skipped type (``skip_penalty`` (K,): per
     tooth, for a skip between it and the tooth before; free past the last tooth: a missing third
     molar) and repeated (one tooth in two pieces) at ``weight × repeat_penalty``, so
-    a gap never shifts the numbers of the teeth behind it.
+    a gap never shifts the numbers of the teeth behind it. ``first`` fixes the first tooth's type.
     """
     k = len(log_probs)
     if k == 0:
@@ -290,7 +304,7 @@ def match_types(
     lp = log_probs * w[:, None]
     score = np.empty((k, 8))
     back = np.zeros((k, 8), dtype=np.int64)
-    score[0] = lp[0]
+    score[0] = lp[0] if first is None else np.where(np.arange(1, 9) == first, lp[0], -np.inf)
     gaps = np.arange(8)[None, :] - np.arange(8)[:, None] - 1.0  # types skipped from s (row) to t
     for i in range(1, k):
         prev = score[i - 1]
@@ -314,6 +328,7 @@ def assign_fdi(
     p_min: float = 1e-6,
     skip_penalty: float = SKIP_PENALTY,
     gap_mm: float = GAP_MM,
+    symmetry_mm: float = SYMMETRY_MM,
 ) -> np.ndarray:
     """(F,) FDI labels of tooth instances (``inst``, 0 = gingiva) from (F, 8) type probabilities.
 
@@ -321,9 +336,15 @@ def assign_fdi(
     and left between two consecutive instances, and each side is typed from the midline outward
     by :func:`match_types` (a skip between two neighbours costs ``skip_penalty`` scaled by
     :func:`_skip_costs`), each instance weighted by its area over the median instance area
-    (at most 1), so that a fragment cannot push a whole tooth off its number. The split maximises the two sides' scores plus, for every tooth, the
-    log-probability of its side under a logistic step of width ``side_width`` mm across x = 0
-    (left is the sign :func:`toothseg.orient.left_sign` gives). Type probabilities thus decide
+    (at most 1), so that a fragment cannot push a whole tooth off its number. The split maximises
+    the two sides' scores plus, for every tooth, the log-probability of its side under a logistic step of width ``side_width`` mm across x = 0
+    (left is the sign :func:`toothseg.orient.left_sign` gives), plus the two sides' mirror symmetry
+    (:func:`_symmetry`, scale ``symmetry_mm``): the teeth of one type on the left and on the right
+    lie about equally far from the midline, whatever teeth are missing, so a split one tooth off
+    the midline pays for every type the two sides share. Each side's typing is the best one
+    (:func:`match_types`) or the best starting from a central or a lateral incisor at the
+    midline (:data:`_FIRST`), so that symmetry can also undo a one-sided shift of the type
+    network's numbers. Type probabilities thus decide
     where the midline falls when the frame's x = 0 misses it by a few mm (as when one arch end
     lacks a molar); x decides between splits the types cannot tell apart.
     """
@@ -339,25 +360,40 @@ def assign_fdi(
     cost = _skip_costs(mesh, inst, ids, skip_penalty, gap_mm)  # cost[j]: between ids[j-1] and ids[j]
     z = sgn * cx[ids] / side_width
     log_left, log_right = -np.logaddexp(0.0, -z), -np.logaddexp(0.0, z)
-    best, best_split = -np.inf, 0
-    def sides(c: int) -> tuple[tuple[np.ndarray, float], tuple[np.ndarray, float]]:
-        """Both sides matched from the midline outward, the right one being ``ids[:c]`` reversed."""
-        right = match_types(logp[:c][::-1], w[:c][::-1], skip_penalty=np.append(0.0, cost[1:c][::-1])[:c])
-        return right, match_types(logp[c:], w[c:], skip_penalty=np.append(0.0, cost[c + 1:]))
-
-    for c in range(len(ids) + 1):
-        (_, s_right), (_, s_left) = sides(c)
-        total = s_right + s_left + (w[:c] * log_right[:c]).sum() + (w[c:] * log_left[c:]).sum()
-        if total > best:
-            best, best_split = total, c
-    c = best_split
+    xy = _instance_centroids(mesh, inst)[ids]
+    best, c, t_right, t_left = -np.inf, 0, np.zeros(0, np.int64), np.zeros(0, np.int64)
+    for split in range(len(ids) + 1):  # right = ids[:split], typed from the midline outward
+        rights = [match_types(logp[:split][::-1], w[:split][::-1], first=f,
+                              skip_penalty=np.append(0.0, cost[1:split][::-1])[:split]) for f in _FIRST]
+        lefts = [match_types(logp[split:], w[split:], first=f, skip_penalty=np.append(0.0, cost[split + 1:]))
+                 for f in _FIRST]
+        base = (w[:split] * log_right[:split]).sum() + (w[split:] * log_left[split:]).sum()
+        for (tr, sr), (tl, sl) in itertools.product(rights, lefts):
+            total = base + sr + sl + _symmetry(xy, split, tr[::-1], tl, w, symmetry_mm)
+            if total > best:
+                best, c, t_right, t_left = total, split, tr, tl
     types = np.zeros(len(cx), dtype=np.int64)
     left = np.zeros(len(cx), dtype=bool)
-    (t_right, _), (t_left, _) = sides(c)
     types[ids[:c][::-1]] = t_right
     types[ids[c:]] = t_left
     left[ids[c:]] = True
     return fdi_from(jaw, left[inst], np.where(inst > 0, types[inst], 0))
+
+
+def _symmetry(xy: np.ndarray, c: int, t_right: np.ndarray, t_left: np.ndarray, w: np.ndarray, scale: float) -> float:
+    """Log-likelihood that the two sides of split ``c`` mirror each other: for every type found on
+    both sides, ``-log(1 + (Δ / scale)²)``, Δ the difference of their distances (mm) from the
+    midline point (halfway between the two middle teeth), each weighted by the smaller of the two
+    teeth's weights. ``xy`` (K, 2) centroids in arch order; ``t_right`` the types of ``ids[:c]``."""
+    if not scale or c == 0 or c == len(xy):
+        return 0.0
+    d = np.linalg.norm(xy - 0.5 * (xy[c - 1] + xy[c]), axis=1)
+    total = 0.0
+    for t in np.intersect1d(t_right, t_left):
+        r, l = np.flatnonzero(t_right == t), c + np.flatnonzero(t_left == t)
+        delta = np.average(d[r], weights=w[r]) - np.average(d[l], weights=w[l])
+        total -= min(w[r].max(), w[l].max()) * np.log1p((delta / scale) ** 2)
+    return float(total)
 
 
 def _skip_costs(mesh: Mesh, inst: np.ndarray, ids: np.ndarray, skip_penalty: float, gap_mm: float) -> np.ndarray:
@@ -383,6 +419,7 @@ def number_teeth(
     min_area: float = 5.0,
     skip_penalty: float = SKIP_PENALTY,
     gap_mm: float = GAP_MM,
+    symmetry_mm: float = SYMMETRY_MM,
 ) -> np.ndarray:
     """(F,) FDI face labels from a type labelling (0 gingiva, 1..8) and (F, 8) type probabilities.
 
@@ -393,7 +430,7 @@ def number_teeth(
     inst = tooth_instances(mesh, type_labels, min_area)
     _, types = _instance_types(inst, probs, mesh.face_areas)
     inst = _merge_small(mesh, split_sticky(mesh, inst, types, jaw, breadth), min_area)
-    return assign_fdi(mesh, inst, probs, jaw, skip_penalty=skip_penalty, gap_mm=gap_mm)
+    return assign_fdi(mesh, inst, probs, jaw, skip_penalty=skip_penalty, gap_mm=gap_mm, symmetry_mm=symmetry_mm)
 
 
 def fdi_probabilities(
