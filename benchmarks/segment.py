@@ -3,7 +3,8 @@
 Accuracy: every scan of the chosen splits of ../shared/data, per source: area-weighted accuracy
 after each stage (CNN, + graph cut, + numbering with the sticky split, + full-resolution
 refinement), and for the final labels teeth/gingiva accuracy, mean tooth IoU, FDI
-identification rate and mean DCD. Speed: one 16k-face shared scan and one 250k-face synthetic
+identification rate and mean DCD, and the ground-truth teeth not identified by kind
+(:data:`toothseg.metrics.TOOTH_ERRORS`). Speed: one 16k-face shared scan and one 250k-face synthetic
 arch, per stage.
 
 Run: ``nice .venv/bin/python benchmarks/segment.py [--splits val test] [--speed-only] [--model DIR]``
@@ -22,12 +23,13 @@ import numpy as np
 from rich.progress import track
 
 from toothseg.data import Item, SharedDataset, find_shared_data
-from toothseg.metrics import evaluate, face_accuracy
+from toothseg.metrics import TOOTH_ERRORS, evaluate, face_accuracy
 from toothseg.pipeline import Segmentation, Segmenter
 from toothseg.synth import make_arch
 
 STAGES = ("cnn", "graphcut", "sticky", "refined")
 FINAL = ("teeth_gingiva_accuracy", "mean_iou", "identification_rate", "dcd_mean")
+COUNTS = ("n_gt_teeth", *(f"errors_{k}" for k in TOOTH_ERRORS))
 
 
 def accuracy(
@@ -44,7 +46,7 @@ def accuracy(
         row = {"file": item.name, "source": item.source, "split": item.split, "jaw_ok": seg.jaw == item.jaw,
                "seconds": sum(seg.timings.values())}
         row |= {s: face_accuracy(item.mesh, seg.stages[s], item.labels) for s in STAGES}
-        row |= {k: ev[k] for k in FINAL}
+        row |= {k: ev[k] for k in FINAL + COUNTS}
         if extra is not None:
             row |= extra(item, seg)
         rows.append(row)
@@ -101,6 +103,11 @@ def main() -> None:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=1, default=float)
     print(_table(res["rows"]))
+    for split in args.splits:
+        rows = [r for r in res["rows"] if r["split"] == split]
+        n = {k: sum(r[k] for r in rows) for k in COUNTS}
+        print(f"{split}: {n['n_gt_teeth']} ground-truth teeth, not identified: "
+              + ", ".join(f"{n[f'errors_{k}']} {k}" for k in TOOTH_ERRORS))
     worst = sorted(res["rows"], key=lambda r: r["refined"])[:5]
     print("worst: " + ", ".join(f"{r['file']} {r['refined']:.3f}" for r in worst))
 

@@ -89,13 +89,30 @@ def test_right_majority_label_with_low_iou_is_not_identified() -> None:
     assert evaluate(m, pred, gt)["identification_rate"] == pytest.approx(0.5)
 
 
+def test_error_kinds() -> None:
+    m = _triangles(np.ones(8))
+    gt = np.array([11, 11, 12, 12, 13, 13, 14, 14])
+    # 11 outlined but numbered 21; 12 right; 13 and 14 merged under 14's number (14 itself at IoU 2/4
+    # is still identified)
+    pred = np.array([21, 21, 12, 12, 14, 14, 14, 14])
+    t = tooth_overlaps(m, pred, gt)
+    assert t[11]["error"] == "number" and t[21]["error"] == "extra"
+    assert t[12]["identified"] and t[12]["error"] == ""
+    assert t[13]["error"] == "merged" and t[14]["error"] == ""
+    assert tooth_overlaps(m, np.array([0, 0, 12, 12, 13, 13, 14, 14]), gt)[11]["error"] == "missed"
+    assert tooth_overlaps(m, np.array([11, 11, 11, 11, 11, 13, 14, 14]), gt)[11]["error"] == "outline"  # IoU 2/5
+    r = evaluate(m, pred, gt)
+    assert (r["errors_number"], r["errors_merged"], r["errors_missed"], r["errors_outline"]) == (1, 1, 0, 0)
+
+
 def test_tooth_only_in_prediction_is_listed_but_not_averaged() -> None:
     m = _triangles(AREAS)
     gt = np.array([0, 0, 11, 11])
     pred = np.array([0, 21, 11, 11])
     r = evaluate(m, pred, gt)
     assert r["per_tooth"]["21"] == {
-        "iou": 0.0, "dice": 0.0, "gt_area": 0.0, "pred_area": 2.0, "in_gt": False, "identified": False
+        "iou": 0.0, "dice": 0.0, "gt_area": 0.0, "pred_area": 2.0, "in_gt": False, "identified": False,
+        "error": "extra",
     }
     assert r["mean_iou"] == 1.0 and r["n_gt_teeth"] == 1 and r["n_pred_teeth"] == 2
 

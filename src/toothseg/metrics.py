@@ -91,6 +91,14 @@ def teeth_gingiva_accuracy(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> floa
     return float(a[(p > 0) == (g > 0)].sum() / a.sum())
 
 
+#: why a ground-truth tooth is not identified (:func:`tooth_overlaps`): ``missed`` mostly gingiva;
+#: ``outline`` its own label but IoU < 0.5; ``number`` mostly another label whose predicted tooth
+#: lies at least :data:`OUTLINED` inside it (the tooth is outlined, under another number);
+#: ``merged`` mostly another label that spreads beyond it (merged with a neighbour, or mis-cut)
+TOOTH_ERRORS = ("missed", "outline", "number", "merged")
+OUTLINED = 0.7
+
+
 def tooth_overlaps(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict[int, dict[str, float | bool]]:
     """Per-tooth area-weighted overlap, for every FDI label (> 0) present in ``gt`` or ``pred``.
 
@@ -99,6 +107,8 @@ def tooth_overlaps(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict[int, di
     ``pred_area = |P|``, ``in_gt`` (L occurs in ``gt``) and ``identified``: True when the
     predicted label covering the largest area of G is L itself (ties go to the smaller label)
     AND ``iou >= 0.5``. Teeth only in ``pred`` have ``iou = dice = 0`` and are never identified.
+    ``error`` says why a GT tooth is not identified (:data:`TOOTH_ERRORS`; "" when it is, "extra"
+    for a tooth only in ``pred``).
     """
     labels, c = area_confusion(mesh, pred, gt)
     g = np.asarray(gt).reshape(-1)
@@ -108,8 +118,15 @@ def tooth_overlaps(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict[int, di
         iou = inter / union
         dice = 2.0 * inter / (gt_area + pred_area)
     in_gt = np.isin(labels, g)
-    majority = labels[c.argmax(axis=1)]
+    top = c.argmax(axis=1)
+    majority = labels[top]
     identified = in_gt & (majority == labels) & (iou >= 0.5)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inside = c[np.arange(len(labels)), top] / pred_area[top]  # share of the majority tooth inside G
+    error = np.select(
+        [identified, ~in_gt, majority == 0, majority == labels, inside >= OUTLINED],
+        ["", "extra", "missed", "outline", "number"], "merged",
+    )
     return {
         int(labels[i]): {
             "iou": float(iou[i]),
@@ -118,6 +135,7 @@ def tooth_overlaps(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict[int, di
             "pred_area": float(pred_area[i]),
             "in_gt": bool(in_gt[i]),
             "identified": bool(identified[i]),
+            "error": str(error[i]),
         }
         for i in np.flatnonzero(labels > 0)
     }
@@ -296,7 +314,8 @@ def evaluate(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict:
 
     Keys: ``accuracy`` (Eq. 12), ``teeth_gingiva_accuracy``, ``mean_iou`` and ``mean_dice``
     (over GT teeth), ``identification_rate`` (identified GT teeth / GT teeth, see
-    :func:`tooth_overlaps`), ``n_gt_teeth``, ``n_pred_teeth``, the DCD keys of
+    :func:`tooth_overlaps`), ``n_gt_teeth``, ``n_pred_teeth``, ``errors_KIND`` (GT teeth not
+    identified, by kind of :data:`TOOTH_ERRORS`), the DCD keys of
     :func:`cut_discrepancy` and the keys of :func:`challenge_metrics`. Undefined values are nan,
     a missing cut gives inf (callers writing strict JSON map both to null).
     """
@@ -312,7 +331,7 @@ def evaluate(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict:
         "identification_rate": float(np.mean([t["identified"] for t in gt_teeth])) if gt_teeth else nan,
         "n_gt_teeth": len(gt_teeth),
         "n_pred_teeth": int(np.count_nonzero(np.unique(p) > 0)),
-    }
+    } | {f"errors_{k}": sum(t["error"] == k for t in gt_teeth) for k in TOOTH_ERRORS}
     out.update(cut_discrepancy(mesh, p, g))
     out.update(challenge_metrics(mesh, p, g))
     out["per_tooth"] = {str(k): t for k, t in teeth.items()}
@@ -365,6 +384,6 @@ def report_tables(result: dict) -> tuple[Table, Table]:
             summary.add_row(k, f"{v:.4f}" if isinstance(v, float) else str(v))
     teeth = Table("FDI", "IoU", "Dice", "GT area mm²", "pred area mm²", "identified", title="teeth")
     for k, t in result["per_tooth"].items():
-        ident = ("yes" if t["identified"] else "no") if t["in_gt"] else "not in GT"
+        ident = ("yes" if t["identified"] else f"no ({t['error']})") if t["in_gt"] else "not in GT"
         teeth.add_row(k, f"{t['iou']:.3f}", f"{t['dice']:.3f}", f"{t['gt_area']:.1f}", f"{t['pred_area']:.1f}", ident)
     return summary, teeth

@@ -337,8 +337,9 @@ def assign_fdi(
     by :func:`match_types` (a skip between two neighbours costs ``skip_penalty`` scaled by
     :func:`_skip_costs`), each instance weighted by its area over the median instance area
     (at most 1), so that a fragment cannot push a whole tooth off its number. The split maximises
-    the two sides' scores plus, for every tooth, the log-probability of its side under a logistic step of width ``side_width`` mm across x = 0
-    (left is the sign :func:`toothseg.orient.left_sign` gives), plus the two sides' mirror symmetry
+    the two sides' scores plus, for every tooth, the log-probability of its side under a logistic
+    step of width ``side_width`` mm across x = 0 (left is the sign
+    :func:`toothseg.orient.left_sign` gives), plus the two sides' mirror symmetry
     (:func:`_symmetry`, scale ``symmetry_mm``): the teeth of one type on the left and on the right
     lie about equally far from the midline, whatever teeth are missing, so a split one tooth off
     the midline pays for every type the two sides share. Each side's typing is the best one
