@@ -3,9 +3,9 @@ and ``GAP_MM``) and the left/right symmetry scale (``SYMMETRY_MM``).
 
 Runs the bundled pipeline once per val scan, records what :func:`toothseg.teeth.number_teeth`
 receives (the optimised type labelling and the type probabilities on the networks' mesh), then
-re-numbers with every (gap_mm, skip_penalty, symmetry_mm) triple of the grid and scores the labels on the full
-scan (area accuracy, FDI identification; no refinement, which the 16k-face shared scans barely
-need). Usage::
+re-numbers with every (gap_mm, skip_penalty, symmetry_mm) triple of the grid and scores the
+labels on the full scan (area accuracy, FDI identification; no refinement, which the 16k-face
+shared scans barely need). Usage::
 
     nice .venv/bin/python benchmarks/numbering_gap.py [--split val] [--gaps 2 3 5 7 10 1e9] \\
         [--penalties 0 -3 -4 -6 -8 -10] [--symmetry 3] [--limit N]
