@@ -4,6 +4,9 @@ Trains the type network of a variant (default ``nn``, the bundled model's) on se
 subsets of the shared train split's patients (both jaws of a patient together), each with the
 recipe's settings, and reports its raw area-weighted accuracy on the whole val split, per source.
 The slope says how far more scans would carry the network (the paper trains on 1,000 scans).
+Unlike Fig. 9 of ``paper_tables.py`` (whole variants on growing scan subsets, a fixed number of
+training faces per epoch, scored on test), this keeps the recipe's epochs and faces per scan,
+draws whole patients and scores on the val split, where model selection is made.
 
 Run: ``nice .venv/bin/python benchmarks/learning_curve.py [--fractions 0.25 0.5 1] [--variant nn]
 [--cache /work/cache/features]``. Prints a Markdown table for docs/RESULTS.md.
@@ -16,11 +19,11 @@ import argparse
 import numpy as np
 
 from toothseg.data import find_shared_data
-from toothseg.fdi import tooth_type
 from toothseg.nets.augment import FeatureAugmenter
-from toothseg.nets.models import class_probabilities
+from toothseg.nets.evaluate import evaluate_sets, summarize
+from toothseg.nets.predict import NetBundle, load_model
 from toothseg.nets.recipe import EPOCHS, FACES_PER_SCAN, VARIANTS, prepare
-from toothseg.nets.train import FaceSet, Trainer, area_accuracy
+from toothseg.nets.train import FaceSet, Trainer
 
 
 def patient_subset(sets: list[FaceSet], fraction: float, seed: int) -> list[FaceSet]:
@@ -29,18 +32,6 @@ def patient_subset(sets: list[FaceSet], fraction: float, seed: int) -> list[Face
     rng = np.random.default_rng([seed, 15485863])
     keep = set(rng.permutation(patients)[: max(1, round(fraction * len(patients)))])
     return [s for s in sets if s.name.rsplit("_", 1)[0] in keep]
-
-
-def type_accuracy(net, sets: list[FaceSet]) -> dict[str, float]:
-    """Mean per-scan raw type accuracy over all ground-truth tooth faces (Eq. 12), by source and "all"."""
-    accs: dict[str, list[float]] = {}
-    for s in sets:
-        tooth = s.labels > 0
-        pred = class_probabilities(net, s.feats[tooth]).argmax(1) + 1
-        acc = area_accuracy(pred, tooth_type(s.labels[tooth]), s.areas[tooth])
-        for key in (s.source, "all"):
-            accs.setdefault(key, []).append(acc)
-    return {k: float(np.mean(v)) for k, v in sorted(accs.items())}
 
 
 def main() -> None:
@@ -52,13 +43,15 @@ def main() -> None:
     args = ap.parse_args()
     v = VARIANTS[args.variant]
     normalizer, train, val = prepare(find_shared_data(), args.cache, args.seed)
+    teeth = load_model().nets["teeth"]  # only for evaluate_sets' hierarchy; its type column is what counts
     rows = []
     for frac in args.fractions:
         subset = patient_subset(train, frac, args.seed)
         net = Trainer(task="type", arch=v.arch, epochs=EPOCHS["type"], faces_per_scan=FACES_PER_SCAN,
                       balanced=v.balanced, augment=FeatureAugmenter(normalizer), seed=args.seed,
                       log=None).fit(subset, val).net_
-        res = type_accuracy(net, val)
+        res = {src: m["type"] for src, m in summarize(evaluate_sets(
+            NetBundle(args.variant, {"teeth": teeth, "type": net}, normalizer), val)).items()}
         rows.append((len(subset), res))
         print(f"{len(subset)} train scans: val type {res['all']:.4f}", flush=True)
     sources = [s for s in rows[0][1] if s != "all"]

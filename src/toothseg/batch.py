@@ -285,7 +285,7 @@ def run_batch(
     out = Path(out_dir)
     remote = executor == "dask"
     scans = _expand(inputs, out, recursive)
-    model_ = None if model is None else str(Path(model).resolve()) if Path(model).exists() else str(model)
+    model_ = None if model is None else str(Path(model).resolve() if Path(model).exists() else model)
     opts = tuple(sorted(options.items()))
     defaults = {k: p.default for k, p in inspect.signature(segment_file).parameters.items()}
     settings = " ".join([f"jaw={jaw}", f"model={model_ or 'bundled'}",
