@@ -5,8 +5,7 @@ Run: ``nice .venv/bin/python benchmarks/bench_labelopt.py [SECTION ...]`` with s
 whole full-resolution stage), ``number``
 (FDI numbering on the validation scans), ``refine`` (decimated labels mapped back, Eq. 10-11 and
 16), ``synth`` (refinement and sticky teeth on synthetic arches), ``breadth`` (mean breadths of
-the shared training scans against the defaults), ``gco`` (the optional GCO backend). No section:
-all. Network probabilities are simulated from ground truth (:mod:`toothseg.simnet`).
+the shared training scans against the defaults). No section: all. Network probabilities are simulated from ground truth (:mod:`toothseg.simnet`).
 """
 
 from __future__ import annotations
@@ -181,28 +180,8 @@ def bench_breadth() -> None:
               " | default " + " ".join(f"{x:.1f}" for x in DEFAULT_BREADTH[jaw][1:]))
 
 
-def bench_gco() -> None:
-    try:
-        import gco  # noqa: F401
-    except ImportError:
-        print("gco: gco-wrapper not installed")
-        return
-    for _, s in _scans("val")[:5]:
-        m, g = s.mesh, s.face_labels
-        classes = np.unique(g)
-        p = simulate_probabilities(m, g, classes, noise=1.5, seed=0)
-        res = []
-        for backend in ("maxflow", "gco"):
-            opt = LabelOptimizer(lam=20, backend=backend)
-            t0 = time.perf_counter()
-            opt.fit_predict(m, p)
-            res.append((opt.energy_, time.perf_counter() - t0))
-        print(f"gco: 17 labels, {m.n_faces} faces: maxflow E={res[0][0]:.1f} ({res[0][1]:.2f} s), "
-              f"gco E={res[1][0]:.1f} ({res[1][1]:.2f} s), difference {100 * (res[0][0] / res[1][0] - 1):+.3f} %")
-
-
 SECTIONS = {"cut": bench_cut, "time": bench_time, "number": bench_number, "refine": bench_refine,
-            "synth": bench_synth, "breadth": bench_breadth, "gco": bench_gco}
+            "synth": bench_synth, "breadth": bench_breadth}
 
 if __name__ == "__main__":
     for name in sys.argv[1:] or list(SECTIONS):

@@ -127,13 +127,3 @@ def test_split_probability_eq15():
     assert np.all(np.diff(p) >= 0) and p.min() == P_MIN and p.max() == 1 - P_MIN
     assert np.all(np.isfinite(unary_from_probabilities(np.stack([p, 1 - p], 1))))
 
-
-def test_gco_backend_agrees(arch):
-    pytest.importorskip("gco")
-    m, g = arch.mesh, arch.labels
-    cls = np.unique(g)
-    p = simulate_probabilities(m, g, cls, noise=1.5, seed=4)
-    a, b = LabelOptimizer(lam=20), LabelOptimizer(lam=20, backend="gco")
-    a.fit_predict(m, p)
-    b.fit_predict(m, p)
-    assert abs(a.energy_ - b.energy_) <= 0.01 * abs(b.energy_)

@@ -11,8 +11,7 @@ millimetres over-smooths (docs/RESULTS.md).
 
 Multi-label minimisation is alpha-expansion (Boykov, Veksler & Zabih 2001, the paper's ref. [76])
 built on PyMaxflow: each expansion move is one max-flow on a graph assembled from numpy arrays.
-Two labels are solved exactly by one min-cut. The GCO library (``gco-wrapper``) is an optional
-backend: its code is licensed for research only, so it is never imported unless asked for.
+Two labels are solved exactly by one min-cut.
 """
 
 from __future__ import annotations
@@ -204,19 +203,6 @@ def alpha_expansion(
     return lab
 
 
-def _gco_expansion(unary: np.ndarray, edges: np.ndarray, w: np.ndarray, n_iter: int, init: np.ndarray) -> np.ndarray:
-    """Alpha-expansion by GCO (optional ``gco-wrapper``; research-only licence)."""
-    try:
-        import gco
-    except ImportError as exc:  # optional dependency
-        raise ImportError("backend='gco' needs the optional package gco-wrapper (research-only licence)") from exc
-    n_lab = unary.shape[1]
-    e = np.sort(edges, axis=1).astype(np.int32)
-    lab = gco.cut_general_graph(e, w, unary, 1.0 - np.eye(n_lab), n_iter=n_iter, algorithm="expansion",
-                                init_labels=np.asarray(init, dtype=np.int32))
-    return np.asarray(lab, dtype=np.int64)
-
-
 @dataclass
 class LabelOptimizer:
     """Eq. 8 label optimisation of network probabilities on a mesh.
@@ -231,7 +217,6 @@ class LabelOptimizer:
 
     lam: float = 20.0
     n_iter: int = 5
-    backend: str = "maxflow"
     energy_: float = field(default=float("nan"), init=False)
     energies_: list[float] = field(default_factory=list, init=False)
 
@@ -246,8 +231,6 @@ class LabelOptimizer:
         p = np.asarray(probs, dtype=np.float64)
         if p.ndim != 2 or len(p) != mesh.n_faces:
             raise ValueError(f"probabilities of shape {p.shape} for {mesh.n_faces} faces")
-        if self.backend not in ("maxflow", "gco"):
-            raise ValueError(f"unknown backend {self.backend!r} (use 'maxflow' or 'gco')")
         unary = unary_from_probabilities(p)
         edges, w = mesh.face_adjacency, dihedral_weights(mesh, self.lam)
         start = unary.argmin(axis=1) if init is None else np.asarray(init, dtype=np.int64)
@@ -255,10 +238,7 @@ class LabelOptimizer:
             unary, edges, w, idx = _restrict(unary, edges, w, start, np.asarray(free, dtype=bool))
         self.energies_ = []
         init_sub = start if free is None else start[idx]
-        if self.backend == "gco":
-            sub = _gco_expansion(unary, edges, w, self.n_iter, init_sub)
-        else:
-            sub = alpha_expansion(unary, edges, w, self.n_iter, init_sub, self.energies_)
+        sub = alpha_expansion(unary, edges, w, self.n_iter, init_sub, self.energies_)
         self.energy_ = energy(sub, unary, edges, w)
         if free is None:
             return sub
