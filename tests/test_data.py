@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 from collections import defaultdict
 from pathlib import Path
 
@@ -13,7 +14,12 @@ from toothseg.io import write_mesh, read_scan
 
 def test_every_shared_scan_matches_manifest(shared_data: Path) -> None:
     ds = SharedDataset(shared_data)
-    assert len(ds) == 202
+    with open(shared_data / "manifest.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))  # the count comes from the manifest: the shared data grows
+    assert len(ds) == len(rows) > 0
+    assert [e.file for e in ds.entries] == [r["file"] for r in rows]
+    on_disk = {p.relative_to(shared_data).as_posix() for p in shared_data.rglob("*.ply")}
+    assert on_disk == {r["file"] for r in rows}  # no scan left out of the manifest, none missing
     for e, item in zip(ds.entries, ds):
         assert item.mesh.n_vertices == e.vertices, e.file
         assert item.mesh.n_faces == e.faces, e.file
@@ -32,7 +38,8 @@ def test_splits_never_separate_a_patient(shared_data: Path) -> None:
 
 def test_filters(shared_data: Path) -> None:
     ds = SharedDataset(shared_data, split="val", source="msn", jaw="upper")
-    assert len(ds) == 4 and all(e.source == "msn" and e.jaw == "upper" for e in ds.entries)
+    want = [e.file for e in read_manifest(shared_data) if (e.split, e.source, e.jaw) == ("val", "msn", "upper")]
+    assert want and [e.file for e in ds.entries] == want
 
 
 def test_shared_scan_round_trips_every_format(shared_data: Path, tmp_path: Path) -> None:
