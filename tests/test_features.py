@@ -201,7 +201,9 @@ def test_normalizer_fit_transform_save(tmp_path, torus_feats: np.ndarray):
     np.testing.assert_allclose(unclipped[:, varying].mean(0), 0.0, atol=1e-3)
     np.testing.assert_allclose(unclipped[:, varying].std(0), 1.0, rtol=1e-3)
     back = FeatureNormalizer.load(norm.save(tmp_path / "n.npz"))
-    np.testing.assert_array_equal(back.mean, norm.mean) and np.testing.assert_array_equal(back.std, norm.std)
+    np.testing.assert_array_equal(back.mean, norm.mean)
+    np.testing.assert_array_equal(back.std, norm.std)
+    assert (back.per, back.clip) == (norm.per, norm.clip)
     blk = fit_normalizer([torus_feats], per="block")
     sl = block_slices()["SC"]
     assert np.unique(blk.mean[sl]).size == 1 and np.unique(blk.std[sl]).size == 1
