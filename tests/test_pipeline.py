@@ -59,7 +59,10 @@ def test_large_scan_is_simplified_and_back_projected(segmenter) -> None:
     seg = segmenter.segment(big.mesh, jaw="lower")
     assert seg.n_simplified < big.mesh.n_faces
     assert seg.labels.shape == (big.mesh.n_faces,)
-    assert seg.jaw == "lower" and set(seg.teeth) <= set(jaw_labels("lower"))
+    assert seg.jaw == "lower"
+    assert seg.teeth == sorted(set(np.unique(big.labels)) - {0})  # every tooth found and numbered
+    # area accuracy of the back-projected labels 0.9950 when this floor was set; 0.97 leaves margin
+    assert np.average(seg.labels == big.labels, weights=big.mesh.face_areas) >= 0.97
 
 
 def test_coarse_scan_is_upsampled_to_the_working_resolution(segmenter) -> None:
@@ -110,5 +113,7 @@ def test_demo_writes_everything(tmp_path: Path) -> None:
     paths, scores = run_demo(tmp_path, n_faces=8000, seed=1)
     assert all(p.is_file() and p.stat().st_size > 0 for p in paths)
     assert {p.suffix for p in paths} == {".ply", ".json", ".png"}
-    assert 0.0 <= scores["accuracy"] <= 1.0
+    # area accuracy (Eq. 12) 0.9919 on this 8,000-face arch (seed 1) with the bundled model when this
+    # floor was set (the 30k-face `make demo`: 0.9955); 0.97 leaves margin for platform noise
+    assert scores["accuracy"] >= 0.97
     assert read_scan(paths[0]).face_labels is None  # the demo's input is a plain, unlabelled scan
