@@ -147,7 +147,9 @@ def test_trainer_learns_teeth_and_types(arch_sets) -> None:
     summary = summarize(evaluate_sets(bundle, val))
     assert set(summary) == {"synth", "synth-b", "all"}
     assert summary["all"]["teeth"] > 0.85 and summary["all"]["type"] > 0.6
-    assert 0.0 <= summary["all"]["fdi"] <= 1.0
+    # FDI area accuracy (Eq. 12: side from x, type from the type net) 0.9722 on these val arches when
+    # this floor was set; 0.93 leaves margin (a left/right swap or a type shifted by one falls far below)
+    assert summary["all"]["fdi"] >= 0.93
 
 
 def test_one_level_weighted_mlp(arch_sets) -> None:
