@@ -6,6 +6,7 @@ A 2M-face scan is not an error: it is segmented at full resolution (the slowest 
 from __future__ import annotations
 
 import hashlib
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,13 +17,14 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from toothseg.errors import InputError
+from toothseg.errors import DEBUG_HINT, InputError
 from toothseg.io import read_scan, write_mesh, write_ply
 from toothseg.mesh import Mesh
 from toothseg.metrics import face_accuracy
 from toothseg.simplify import subdivide
 from toothseg.synth import make_arch
-from toothseg.validate import MIN_FACES, check_scan
+from toothseg.orient import canonical_frame
+from toothseg.validate import MIN_FACES, CheckedScan, check_scan
 
 ARCH = make_arch("upper", n_faces=8000, seed=1).mesh
 
@@ -134,14 +136,28 @@ EXPECTED_REPAIR = {
 }
 
 
+# the defect each repair case carries, whether repaired or used as it is
+DEFECT = {
+    "zero_area.ply": lambda m: (m.face_areas == 0).any(),
+    "duplicate.ply": lambda m: len(np.unique(np.sort(m.faces, axis=1), axis=0)) < m.n_faces,
+    "nonmanifold.ply": lambda m: (m.edge_face_count > 2).any(),
+    "components.ply": lambda m: m.face_components.max() > 0,
+    "unreferenced.ply": lambda m: len(np.unique(m.faces)) < m.n_vertices,
+}
+
+
 @pytest.fixture(scope="module")
-def cli_run(tmp_path_factory):
+def corpus(tmp_path_factory) -> tuple[dict[str, Path], dict[str, Path]]:
+    """The corpus, written once: (error cases, repair cases)."""
+    return _corpus(tmp_path_factory.mktemp("bad"))
+
+
+@pytest.fixture(scope="module")
+def cli_run(corpus):
     """One ``toothseg segment`` over the whole corpus (the other files go on after a failure)."""
-    root = tmp_path_factory.mktemp("bad")
-    err, rep = _corpus(root)
-    paths = {**err, **rep}
+    paths = {**corpus[0], **corpus[1]}
     before = {k: p.read_bytes() for k, p in paths.items()}
-    out = root / "out"
+    out = next(iter(paths.values())).parent.parent / "out"
     r = subprocess.run([sys.executable, "-m", "toothseg.cli", "segment", *map(str, paths.values()), "-o", str(out)],
                        capture_output=True, text=True)
     return r, paths, before, out
@@ -151,8 +167,31 @@ def _lines_about(stderr: str, path: Path) -> list[str]:
     return [line for line in stderr.splitlines() if str(path) in line]
 
 
-def test_corpus_covers_every_case() -> None:
-    assert set(EXPECTED_ERROR).isdisjoint(EXPECTED_REPAIR)
+def _front(path: Path) -> CheckedScan:
+    """What ``segment`` does to a file before the networks: read it, check it, find its frame."""
+    checked = check_scan(read_scan(path).mesh)
+    canonical_frame(checked.mesh)
+    return checked
+
+
+def test_corpus_covers_every_case(corpus) -> None:
+    err, rep = corpus
+    assert sorted(err) == sorted(EXPECTED_ERROR) and sorted(rep) == sorted(EXPECTED_REPAIR) == sorted(DEFECT)
+    assert len({Path(k).stem for k in [*err, *rep]}) == len(err) + len(rep)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_ERROR))
+def test_error_case_fails_as_stated(corpus, name: str) -> None:
+    with pytest.raises(InputError, match=re.escape(EXPECTED_ERROR[name])):
+        _front(corpus[0][name])
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_REPAIR))
+def test_repair_case_has_its_defect_and_its_repair(corpus, name: str) -> None:
+    path = corpus[1][name]
+    assert DEFECT[name](read_scan(path).mesh)
+    expected = EXPECTED_REPAIR[name]
+    assert list(_front(path).repairs) == ([] if expected is None else [expected])
 
 
 def test_no_traceback_no_changed_input_no_partial_output(cli_run) -> None:
@@ -218,7 +257,7 @@ def test_unexpected_exception_is_one_line(tmp_path: Path, monkeypatch, capsys) -
     write_ply(src, ARCH)
     assert cli.main(["segment", str(src), "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"toothseg: error: {src}: could not segment (RuntimeError: deep inside)"]
+    assert err == [f"toothseg: error: {src}: could not segment (RuntimeError: deep inside); {DEBUG_HINT}"]
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 
 
