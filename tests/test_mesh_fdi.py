@@ -35,6 +35,14 @@ def test_adjacency_and_convexity() -> None:
     assert not fold.face_adjacency_convex[0]
     np.testing.assert_allclose(fold.face_adjacency_angles[0], np.pi / 2)
     np.testing.assert_array_equal(np.sort(fold.face_adjacency_edges[0]), [0, 1])
+    np.testing.assert_allclose(fold.face_adjacency_edge_lengths, [1.0])
+
+
+def test_edge_lengths() -> None:
+    m = _tetra()
+    # three legs of length 1 from the origin, three hypotenuses of length sqrt 2
+    np.testing.assert_allclose(np.sort(m.edge_lengths), [1, 1, 1, *[np.sqrt(2)] * 3])
+    np.testing.assert_allclose(np.sort(m.face_adjacency_edge_lengths), np.sort(m.edge_lengths))
 
 
 def test_components_submesh_transform() -> None:

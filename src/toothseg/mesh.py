@@ -138,6 +138,20 @@ class Mesh:
         return self.edges_unique[fe_a[np.arange(len(fa)), shared.argmax(axis=1)]]
 
     @cached_property
+    def edge_lengths(self) -> np.ndarray:
+        """(E,) length of each edge of ``edges_unique``."""
+        return self._lengths(self.edges_unique)
+
+    @cached_property
+    def face_adjacency_edge_lengths(self) -> np.ndarray:
+        """(A,) length of the edge shared by each pair in ``face_adjacency``."""
+        return self._lengths(self.face_adjacency_edges)
+
+    def _lengths(self, edges: np.ndarray) -> np.ndarray:
+        """(N,) lengths of (N, 2) vertex pairs."""
+        return np.linalg.norm(self.vertices[edges[:, 0]] - self.vertices[edges[:, 1]], axis=1)
+
+    @cached_property
     def face_adjacency_angles(self) -> np.ndarray:
         """(A,) angle in radians between the normals of each adjacent pair (0 = flat)."""
         n = self.face_normals
@@ -173,13 +187,6 @@ class Mesh:
         rows = f.reshape(-1)
         cols = np.repeat(np.arange(len(f)), 3)
         return sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(self.n_vertices, len(f)))
-
-    @cached_property
-    def vertex_normals(self) -> np.ndarray:
-        """(V, 3) area-weighted vertex normals."""
-        n = self.vertex_face_matrix @ self._cross
-        norm = np.linalg.norm(n, axis=1, keepdims=True)
-        return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
     @cached_property
     def face_components(self) -> np.ndarray:

@@ -290,8 +290,7 @@ def _palate_coverage(mesh: Mesh, crown: np.ndarray) -> float:
     c = mesh.face_centroids
     xy = c[crown, :2]
     hull = _Path(xy[ConvexHull(xy).vertices])
-    edge = np.linalg.norm(np.diff(mesh.vertices[mesh.edges_unique], axis=1)[:, 0], axis=1)
-    cell = max(1.0, 2.0 * float(np.median(edge)))
+    cell = max(1.0, 2.0 * float(np.median(mesh.edge_lengths)))
     lo = xy.min(axis=0)
     shape = np.ceil((xy.max(axis=0) - lo) / cell).astype(np.int64) + 1
     pts = np.concatenate([mesh.vertices[:, :2], c[:, :2]])

@@ -41,11 +41,6 @@ ETA_CONVEX, ETA_CONCAVE = 0.05, 1.0  # Eq. 4 / Katz & Tal: angular distance weig
 SMOOTH_LAMBDA, TAU2, ETA = 0.02, np.pi / 6, 4.0  # Eq. 16
 
 
-def _edge_lengths(mesh: Mesh) -> np.ndarray:
-    e = mesh.face_adjacency_edges
-    return np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1)
-
-
 def boundary_distance(mesh: Mesh, labels: np.ndarray, label: int | None = None, limit: float = np.inf) -> np.ndarray:
     """(F,) geodesic distance (mm) from each face centroid to the current boundary; inf beyond ``limit``.
 
@@ -219,7 +214,7 @@ def _edge_weights(mesh: Mesh, lam: float, tau2: float, eta: float) -> np.ndarray
     ``|v1 - v2| + λ w(α)``, ``w(α) = η (1 + cos α)/2`` for α < τ2 and ``(1 + cos α)/2`` else."""
     alpha = mesh.face_adjacency_angles
     wa = 0.5 * (1.0 + np.cos(alpha)) * np.where(alpha < tau2, eta, 1.0)
-    return _edge_lengths(mesh) + lam * wa
+    return mesh.face_adjacency_edge_lengths + lam * wa
 
 
 def _shortest_loop(mesh: Mesh, pairs: np.ndarray, crossing: np.ndarray, weights: np.ndarray) -> np.ndarray | None:

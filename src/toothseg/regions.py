@@ -36,11 +36,6 @@ __all__ = ["GINGIVA", "TEETH", "BOUNDARY", "RoughRegions", "Regions", "sharp_poi
 GINGIVA, TEETH, BOUNDARY = 0, 1, 2
 
 
-def _edge_lengths(mesh: Mesh) -> np.ndarray:
-    e = mesh.edges_unique
-    return np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1)
-
-
 def _vertex_graph(mesh: Mesh, weights: np.ndarray | None = None) -> sp.csr_matrix:
     """(V, V) symmetric sparse graph over the mesh edges (weights default to 1)."""
     e = mesh.edges_unique
@@ -68,7 +63,7 @@ def sharp_points(mesh: Mesh, radius: float = 2.0, min_height: float = 0.5) -> np
     """Indices of the sharp vertices: local height maxima within ``radius`` mm, above ``min_height``
     of the height range (``z`` of the canonical frame)."""
     z = mesh.vertices[:, 2]
-    rings = max(1, int(np.ceil(radius / max(float(np.median(_edge_lengths(mesh))), 1e-9))))
+    rings = max(1, int(np.ceil(radius / max(float(np.median(mesh.edge_lengths)), 1e-9))))
     peak = _ring_max(_vertex_graph(mesh), z, rings)
     high = z >= z.min() + min_height * (z.max() - z.min())
     return np.flatnonzero((z >= peak) & high)
@@ -134,7 +129,7 @@ class RoughRegions:
         centre = 0.5 * (lo + hi)
         e_height = (c[:, 2] - lo[2]) / size[2]
         if len(sharp):
-            g = _vertex_graph(mesh, _edge_lengths(mesh))
+            g = _vertex_graph(mesh, mesh.edge_lengths)
             dv = dijkstra(g, directed=False, indices=sharp, min_only=True)
             finite = np.isfinite(dv)
             dv[~finite] = dv[finite].max() if finite.any() else 1.0
