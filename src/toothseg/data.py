@@ -1,4 +1,4 @@
-"""Datasets: the shared real scans through their manifest, and synthetic arch sets.
+"""Datasets: the shared real scans through their manifest.
 
 Each item gives the mesh, its per-face FDI labels and its jaw. Splits come from the manifest,
 which assigns them per patient (``SOURCE/ID_JAW.ply``: both jaws of one ID share a split).
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import csv
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +18,7 @@ from .fdi import Jaw
 from .io import read_scan
 from .mesh import Mesh
 
-__all__ = ["Item", "ManifestEntry", "find_shared_data", "read_manifest", "SharedDataset", "SyntheticDataset"]
+__all__ = ["Item", "ManifestEntry", "find_shared_data", "read_manifest", "SharedDataset"]
 
 
 @dataclass(frozen=True)
@@ -108,26 +108,3 @@ class SharedDataset(Sequence[Item]):
         e = self.entries[i]
         scan = read_scan(self.root / e.file)
         return Item(e.file, scan.mesh, scan.face_labels, e.jaw, e.source, e.split)
-
-
-class SyntheticDataset(Sequence[Item]):
-    """``n`` procedural arches (:func:`toothseg.synth.make_arch`), item ``i`` seeded ``seed + i``,
-    jaws alternating upper/lower unless ``jaw`` is given; extra keyword arguments go to make_arch."""
-
-    def __init__(self, n: int, n_faces: int = 10000, seed: int = 0, jaw: Jaw | None = None, **params) -> None:
-        self.n, self.n_faces, self.seed, self.jaw, self.params = n, n_faces, seed, jaw, params
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i: int) -> Item:  # type: ignore[override]
-        from .synth import make_arch
-
-        if not 0 <= i < self.n:
-            raise IndexError(i)
-        jaw = self.jaw or ("upper", "lower")[i % 2]
-        a = make_arch(jaw=jaw, n_faces=self.n_faces, seed=self.seed + i, **self.params)
-        return Item(f"synth_{jaw}_{self.seed + i}", a.mesh, a.labels, a.jaw, "synth", "synth")
-
-    def __iter__(self) -> Iterator[Item]:
-        return (self[i] for i in range(self.n))
