@@ -60,6 +60,7 @@ from toothseg.pipeline import Segmentation, Segmenter
 from toothseg.regions import rough_regions
 from toothseg.simplify import Simplifier, backproject, subdivide
 from toothseg.synth import make_arch
+from toothseg.threads import limit_threads
 
 REPO = Path(__file__).resolve().parents[1]
 MARK_START, MARK_END = "<!-- paper_tables:start -->", "<!-- paper_tables:end -->"
@@ -301,12 +302,6 @@ def _arch_params(seed: int) -> dict:
             "noise": float(rng.uniform(0, 0.02)), "missing": missing}
 
 
-def _init_worker() -> None:
-    import numba
-
-    numba.set_num_threads(1)
-
-
 def _synth_arch(seed: int, role: str, n_faces: int, ratios: tuple[float, ...], cache_dir: str) -> dict:
     """One synthetic upper arch in the canonical frame, simplified both ways at every ratio; the
     features of every simplified mesh go into the cache. Returns the simplified meshes with the
@@ -332,7 +327,8 @@ def _synth_data(ctx: Context) -> list[dict]:
              + [("test", 1000 * seed + 30_000 + i) for i in range(b.synth_test)])
     cache_dir = str(ctx.args.out / "synth_features")
     done: dict[int, dict] = {}
-    with (ProcessPoolExecutor(ctx.args.workers, mp_context=get_context("spawn"), initializer=_init_worker) as pool,
+    with (ProcessPoolExecutor(ctx.args.workers, mp_context=get_context("spawn"),
+                             initializer=limit_threads, initargs=(1, False)) as pool,
           Progress(console=console) as bar):
         job = bar.add_task(f"synthetic arches ({b.synth_faces:,} faces, {len(b.ratios)} ratios × 2 modes)",
                            total=len(roles))

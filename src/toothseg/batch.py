@@ -26,7 +26,6 @@ import concurrent.futures as cf
 import csv
 import inspect
 import multiprocessing
-import os
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -37,6 +36,7 @@ from pathlib import Path
 from .errors import InputError
 from .io import READ_FORMATS, atomic_path
 from .pipeline import Segmenter, segment_file
+from .threads import limit_threads, threads_per_worker
 
 __all__ = ["SUMMARY", "SAVE_EVERY_S", "COLUMNS", "Row", "find_scans", "run_batch", "read_summary", "write_summary"]
 
@@ -186,15 +186,6 @@ def _segmenter(model: str | None) -> Segmenter:
         return _SEGMENTERS[model]
 
 
-def _limit_threads(n: int) -> None:
-    import numba
-    import torch
-
-    if torch.get_num_threads() != n:
-        torch.set_num_threads(n)
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
-
-
 def _one_line(e: BaseException, path: str) -> str:
     msg = str(e) if isinstance(e, InputError) else f"{path}: could not segment ({type(e).__name__}: {e})"
     return " ".join(msg.split())
@@ -206,7 +197,7 @@ def _run_job(job: _Job, progress: Callable[[str], None] | None = None) -> Row:
     row = Row(Path(job.path), "ok", input_stamp=job.stamp, settings=job.settings)
     try:
         if job.threads is not None:
-            _limit_threads(job.threads)
+            limit_threads(job.threads)
         seg, written = segment_file(job.path, Path(job.out) / job.sub, _segmenter(job.model), job.jaw,
                                     progress, **dict(job.options))
     except Exception as e:  # one line per failed file, never a traceback; the other files go on
@@ -220,12 +211,7 @@ def _run_dask_job(job: _Job) -> Row:
     """A job on a Dask worker: torch and numba threads shared out among the worker's threads."""
     from distributed import get_worker
 
-    threads = max(1, (os.cpu_count() or 1) // max(1, get_worker().state.nthreads))
-    return _run_job(replace(job, threads=threads))
-
-
-def _init_pool_worker(threads: int) -> None:
-    _limit_threads(threads)
+    return _run_job(replace(job, threads=threads_per_worker(get_worker().state.nthreads)))
 
 
 @contextmanager
@@ -233,10 +219,9 @@ def _executor(kind: str, workers: int, scheduler: str | None) -> Iterator[tuple[
     """A concurrent.futures executor and the job function to submit to it: a spawn process pool
     of ``workers`` (local) or a Dask client's executor (dask)."""
     if kind == "local":
-        threads = max(1, (os.cpu_count() or 1) // workers)
         # spawn, not fork: torch's and numba's threads may already run in this process
         with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=_init_pool_worker, initargs=(threads,)) as pool:
+                                    initializer=limit_threads, initargs=(threads_per_worker(workers),)) as pool:
             yield pool, _run_job
         return
     try:

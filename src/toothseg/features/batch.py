@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import multiprocessing
-import os
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,6 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import atomic_path
+from ..threads import limit_threads, threads_per_worker
 from .cache import FeatureCache
 from .normalize import FeatureNormalizer, fit_normalizer
 
@@ -51,12 +51,6 @@ def canonical_mesh(path: str | Path, orient: bool = True):
 
         mesh = canonical_frame(mesh).apply(mesh)
     return mesh
-
-
-def _init_worker(threads: int) -> None:
-    import numba
-
-    numba.set_num_threads(max(1, threads))
 
 
 def _one(path: str, out: str, orient: bool) -> FileResult:
@@ -97,14 +91,13 @@ def compute_files(
     out.mkdir(parents=True, exist_ok=True)
     names = [str(Path(p).resolve()) for p in paths]
     workers = max(1, min(int(workers), len(names) or 1))
-    threads = max(1, (os.cpu_count() or 1) // workers)
     results: dict[str, FileResult] = {}
     columns = (TextColumn("features"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("{task.description}"))
     # spawn, not fork: numba's OpenMP threads may already run in this process
     ctx = multiprocessing.get_context("spawn")
     with Progress(*columns, disable=not progress) as bar, ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_init_worker, initargs=(threads,)
+        workers, mp_context=ctx, initializer=limit_threads, initargs=(threads_per_worker(workers), False)
     ) as pool:
         task = bar.add_task("", total=len(names))
         futures = {pool.submit(_one, p, str(out), orient): p for p in names}
