@@ -11,6 +11,7 @@ import pytest
 
 from toothseg.cli import main
 from toothseg.io import read_scan, write_ply
+from toothseg.labels import area_accuracy
 from toothseg.mesh import Mesh
 from toothseg.metrics import (
     challenge_metrics,
@@ -60,6 +61,8 @@ def test_accuracy_and_overlaps_by_hand() -> None:
     # correct: faces 1 (2) and 3 (4) -> 6 / 10; tooth-vs-gingiva wrong only on face 0 (1) -> 9 / 10
     assert face_accuracy(m, pred, gt) == pytest.approx(0.6)
     assert teeth_gingiva_accuracy(m, pred, gt) == pytest.approx(0.9)
+    assert area_accuracy(pred[1:], gt[1:], AREAS[1:]) == pytest.approx(6 / 9)  # what the networks report
+    assert np.isnan(area_accuracy(pred[:0], gt[:0], AREAS[:0]))
     t = tooth_overlaps(m, pred, gt)
     assert set(t) == {11, 12}
     # 11: G = {1, 2} (5), P = {0, 1} (3), G∩P = {1} (2): IoU 2/6, Dice 4/8; majority on G is 12 (3 > 2)

@@ -1,4 +1,5 @@
-"""Per-face ↔ per-vertex label conversion: one documented rule each way.
+"""Per-face labels: their conversion to per-vertex labels and back, one documented rule each way,
+and their area accuracy (Eq. 12, shared by :mod:`toothseg.nets` and :mod:`toothseg.metrics`).
 
 - face → vertex: each vertex takes the label that covers the largest area among its incident
   faces (ties go to the smaller label, so gingiva wins a tie); a vertex with no face gets 0.
@@ -13,7 +14,14 @@ import scipy.sparse as sp
 
 from .mesh import Mesh
 
-__all__ = ["face_to_vertex", "vertex_to_face"]
+__all__ = ["area_accuracy", "face_to_vertex", "vertex_to_face"]
+
+
+def area_accuracy(pred: np.ndarray, target: np.ndarray, areas: np.ndarray) -> float:
+    """Eq. 12 over the given faces: correctly labelled area / total area (nan for no area)."""
+    a = np.asarray(areas, dtype=np.float64)
+    total = float(a.sum())
+    return float(a[np.asarray(pred) == np.asarray(target)].sum() / total) if total > 0 else float("nan")
 
 
 def face_to_vertex(mesh: Mesh, face_labels: np.ndarray) -> np.ndarray:

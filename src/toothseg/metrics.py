@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from .errors import InputError
-from .labels import face_to_vertex
+from .labels import area_accuracy, face_to_vertex
 from .mesh import Mesh
 
 if TYPE_CHECKING:
@@ -80,15 +80,13 @@ def area_confusion(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> tuple[np.nda
 def face_accuracy(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> float:
     """Eq. 12: area of correctly labelled faces / total area."""
     p, g = _check(mesh, pred, gt)
-    a = mesh.face_areas
-    return float(a[p == g].sum() / a.sum())
+    return area_accuracy(p, g, mesh.face_areas)
 
 
 def teeth_gingiva_accuracy(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> float:
     """Eq. 12 on the binary labelling tooth (label > 0) vs gingiva (0), area-weighted."""
     p, g = _check(mesh, pred, gt)
-    a = mesh.face_areas
-    return float(a[(p > 0) == (g > 0)].sum() / a.sum())
+    return area_accuracy(p > 0, g > 0, mesh.face_areas)
 
 
 #: why a ground-truth tooth is not identified (:func:`tooth_overlaps`): ``missed`` mostly gingiva;

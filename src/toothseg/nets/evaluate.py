@@ -15,10 +15,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..fdi import fdi_from, tooth_type
+from ..labels import area_accuracy
 from ..orient import left_sign
 from .predict import NetBundle, teeth_type_probabilities
 from .tasks import TASKS
-from .train import FaceSet, area_accuracy
+from .train import FaceSet
 
 __all__ = ["evaluate_sets", "summarize"]
 

@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from ..fdi import Jaw
+from ..labels import area_accuracy
 from .models import build_net, class_probabilities
 from .tasks import TASKS
 
@@ -48,12 +49,6 @@ class FaceSet:
 
 
 Augment = Callable[[np.ndarray, np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray]]
-
-
-def area_accuracy(pred: np.ndarray, target: np.ndarray, areas: np.ndarray) -> float:
-    """Eq. 12 over the given faces: correctly labelled area / total area (nan for no faces)."""
-    total = float(areas.sum())
-    return float(areas[pred == target].sum() / total) if total > 0 else float("nan")
 
 
 class Trainer:
