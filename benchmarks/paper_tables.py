@@ -39,6 +39,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 from rich.console import Console
 from rich.progress import Progress
 from segment import accuracy as segment_pass
@@ -58,6 +59,7 @@ from toothseg.nets.train import FaceSet
 from toothseg.orient import canonical_frame
 from toothseg.pipeline import Segmentation, Segmenter
 from toothseg.regions import rough_regions
+from toothseg.render import save_png
 from toothseg.simplify import Simplifier, backproject, subdivide
 from toothseg.synth import make_arch
 from toothseg.threads import limit_threads
@@ -557,14 +559,10 @@ def render_fig9(res: dict) -> list[str]:
 
 
 def plot_fig9(res: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     pts = res["data"]["points"]
     n = [p["n"] for p in pts]
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    fig = Figure(figsize=(6, 4), dpi=120, layout="tight")
+    ax = fig.subplots()
     ax.plot(n, [100 * p["raw"]["all"]["teeth"] for p in pts], "o-", color="tab:blue", label="teeth/gingiva (TGCNN)")
     ax.plot(n, [100 * p["raw"]["all"]["type"] for p in pts], "o-", color="tab:red", label="tooth type (TTCNN)")
     if all("final" in p for p in pts):
@@ -578,17 +576,13 @@ def plot_fig9(res: dict, path: Path) -> None:
     ax.set_title(f"Fig. 9 on our data ({res['data']['variant']}, budget {res['budget']})")
     ax.grid(alpha=0.3)
     ax.legend()
-    _save(fig, path)
+    save_png(fig, path)
 
 
 def plot_fig10(res: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     cells = res["data"]["cells"]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=120, sharey=True)
+    fig = Figure(figsize=(10, 4), dpi=120, layout="tight")
+    axes = fig.subplots(1, 2, sharey=True)
     for ax, mode in zip(axes, MODES):
         for size, style in (("small", "--"), ("large", "-")):
             cs = sorted((c for c in cells if c["mode"] == mode and c["size"] == size), key=lambda c: c["ratio"])
@@ -607,16 +601,7 @@ def plot_fig10(res: dict, path: Path) -> None:
     axes[0].set_ylabel("area accuracy at full resolution, %")
     axes[1].legend(fontsize=8)
     fig.suptitle(f"Fig. 10 on synthetic upper arches ({res['data']['variant']}, budget {res['budget']})")
-    _save(fig, path)
-
-
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_png(fig, path)
 
 
 def _budget_notes() -> list[str]:

@@ -23,7 +23,7 @@ from .fdi import Jaw, colors, jaw_of, left_sign
 from .io import atomic_path
 from .mesh import Mesh
 
-__all__ = ["LOW_CONFIDENCE", "View", "anatomical_views", "render_occlusal", "render_views"]
+__all__ = ["LOW_CONFIDENCE", "View", "anatomical_views", "render_occlusal", "render_views", "save_png"]
 
 LOW_CONFIDENCE = 0.5
 """Faces whose label confidence is below this are drawn darkened and hatched."""
@@ -117,7 +117,8 @@ def _draw_view(ax: Axes, mesh: Mesh, labels: np.ndarray, confidence: np.ndarray 
     ax.axis("off")
 
 
-def _save(fig: Figure, path: str | Path) -> Path:
+def save_png(fig: Figure, path: str | Path) -> Path:
+    """Write ``fig`` as a PNG, atomically (temp file + rename); returns the path."""
     out = Path(path)
     with atomic_path(out) as tmp:
         fig.savefig(tmp, format="png")
@@ -133,7 +134,7 @@ def render_occlusal(mesh: Mesh, face_labels: np.ndarray, path: str | Path, title
     _draw_view(ax, mesh, np.asarray(face_labels, dtype=np.int64), None, OCCLUSAL)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def render_views(
@@ -169,4 +170,4 @@ def render_views(
                frameon=False)
     if title:
         fig.suptitle(title, fontsize=11)
-    return _save(fig, path)
+    return save_png(fig, path)
