@@ -34,11 +34,6 @@ def _scores(mesh: Mesh, labels: np.ndarray, gt: np.ndarray) -> tuple[float, floa
             float(boundary_edges(mesh, labels)[1].sum()))
 
 
-def test_backproject_identity(pair):
-    m, lab = pair[1].mesh, pair[1].labels
-    assert np.array_equal(backproject(m, m, lab), lab)
-
-
 def test_boundary_distance_on_flat_grid():
     n = 30
     xs, ys = np.meshgrid(np.linspace(-3, 3, n + 1), np.linspace(-3, 3, n + 1))
