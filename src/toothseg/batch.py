@@ -28,6 +28,7 @@ import inspect
 import multiprocessing
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -61,7 +62,8 @@ _DONE = ("ok", "skipped")
 class Row:
     """One scan's result. ``status`` is ``ok``, ``error`` or ``skipped`` (finished by an earlier
     run, not redone: the other fields are that run's). ``path`` is the input as given (absolute
-    in the summary's ``file`` column)."""
+    in the summary's ``file`` column). ``traceback`` is that of an unexpected error (not of an
+    :class:`InputError`; not in the summary)."""
 
     path: Path
     status: str
@@ -73,6 +75,7 @@ class Row:
     outputs: tuple[str, ...] = ()
     input_stamp: str = ""
     settings: str = ""
+    traceback: str = ""
 
     def to_csv(self) -> dict[str, str]:
         """The summary row."""
@@ -191,6 +194,11 @@ def _one_line(e: BaseException, path: str) -> str:
     return " ".join(msg.split())
 
 
+def _traceback(e: BaseException) -> str:
+    """The traceback of an unexpected error ("" for an :class:`InputError`)."""
+    return "" if isinstance(e, InputError) else "".join(traceback.format_exception(e))
+
+
 def _run_job(job: _Job, progress: Callable[[str], None] | None = None) -> Row:
     """Segment one scan; every failure becomes an error row."""
     t0 = time.perf_counter()
@@ -201,7 +209,8 @@ def _run_job(job: _Job, progress: Callable[[str], None] | None = None) -> Row:
         seg, written = segment_file(job.path, Path(job.out) / job.sub, _segmenter(job.model), job.jaw,
                                     progress, **dict(job.options))
     except Exception as e:  # one line per failed file, never a traceback; the other files go on
-        return replace(row, status="error", error=_one_line(e, job.path), seconds=time.perf_counter() - t0)
+        return replace(row, status="error", error=_one_line(e, job.path), traceback=_traceback(e),
+                       seconds=time.perf_counter() - t0)
     return replace(row, jaw=seg.jaw, teeth=tuple(seg.teeth), warnings=tuple(seg.repairs),
                    outputs=tuple(str(Path(w).relative_to(job.out)) for w in written),
                    seconds=time.perf_counter() - t0)
@@ -268,6 +277,8 @@ def run_batch(
     if executor == "dask" and not scheduler:
         raise InputError("--executor dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: not a folder (the output folder must be a folder or not exist yet)")
     remote = executor == "dask"
     scans = _expand(inputs, out, recursive)
     model_ = None if model is None else str(Path(model).resolve() if Path(model).exists() else model)
@@ -319,7 +330,8 @@ def run_batch(
     columns = (TextColumn("segment"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("{task.description}"))
     try:
-        with Progress(*columns, console=Console(stderr=True), transient=True, disable=not progress) as bar:
+        console = Console(stderr=True)  # not a terminal: no bar (rich would still write an empty line)
+        with Progress(*columns, console=console, transient=True, disable=not (progress and console.is_terminal)) as bar:
             task = bar.add_task("", total=len(scans))
             for i in sorted(result):
                 record(i, result[i], save=False)
@@ -341,7 +353,7 @@ def run_batch(
                                 row = fut.result()
                             except Exception as e:  # the worker itself died (memory, signal) or was lost
                                 row = Row(Path(todo[i].path), "error", error=_one_line(e, todo[i].path),
-                                          input_stamp=todo[i].stamp, settings=settings)
+                                          input_stamp=todo[i].stamp, settings=settings, traceback=_traceback(e))
                             record(i, replace(row, path=scans[i][0]))
                             bar.update(task, advance=1, description=scans[i][0].name)
                     except BaseException:

@@ -1,7 +1,9 @@
 """Command line: thin. Parse arguments, call the API, print, map errors to exit codes.
 
-Each subcommand is one ``_cmd_*`` function plus its block in ``_parser``. Bad input
-(:class:`toothseg.errors.InputError`, unreadable files) prints one line on stderr and exits 2.
+Each subcommand is one ``_cmd_*`` function plus its block in ``_parser``. Bad input (bad
+arguments, :class:`toothseg.errors.InputError`, files that cannot be opened or written) prints
+one line ``toothseg: error: ...`` on stderr and exits 2; an unexpected error prints one line
+with a hint to rerun with ``--debug``, which shows its traceback, and exits 1.
 """
 
 from __future__ import annotations
@@ -9,14 +11,35 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import NoReturn
 
-from .errors import InputError
+from .errors import DEBUG_HINT, InputError
 
 __all__ = ["main"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one :class:`InputError` line, like any bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        raise InputError(f"{message} (see `{self.prog} --help`)")
+
+
+def _positive(text: str) -> int:
+    """argparse type: a whole number of at least 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, not {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {n}")
+    return n
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="toothseg", description=__doc__.splitlines()[0])
+    p = _Parser(prog="toothseg", description=__doc__.splitlines()[0])
+    debug_help = "show the traceback of an unexpected error"
+    p.add_argument("--debug", action="store_true", help=debug_help)
     sub = p.add_subparsers(dest="command", required=True)
 
     # --- demo -----------------------------------------------------------------
@@ -25,8 +48,9 @@ def _parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_demo)
 
     # --- synth ----------------------------------------------------------------
-    y = sub.add_parser("synth", help="write a procedural dental arch with exact face labels (PLY)")
-    y.add_argument("out", type=Path, help="output PLY (face property 'label' = FDI, 0 = gingiva)")
+    y = sub.add_parser("synth", help="write a procedural dental arch with exact face labels (PLY, OBJ + JSON, STL, OFF)")
+    y.add_argument("out", type=Path, help="output mesh, format by suffix: PLY (face property 'label' = FDI, "
+                                          "0 = gingiva), OBJ (labels in a Teeth3DS JSON beside it), STL or OFF (no labels)")
     y.add_argument("--jaw", choices=("upper", "lower"), default="upper")
     y.add_argument("--faces", type=int, default=20000, help="target face count (5k-500k typical)")
     y.add_argument("--seed", type=int, default=0)
@@ -59,8 +83,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--variant", default="nn",
                    help="nn (default: the bundled model's recipe, MLP hierarchy), two-level (the paper's CNNs), "
                         "guo, guo-coord or wlf")
-    t.add_argument("--epochs", type=int, default=None, help="maximum epochs per network (default: per task)")
-    t.add_argument("--faces-per-scan", type=int, default=1500, help="faces drawn per training scan and epoch")
+    t.add_argument("--epochs", type=_positive, default=None, help="maximum epochs per network (default: per task)")
+    t.add_argument("--faces-per-scan", type=_positive, default=1500, help="faces drawn per training scan and epoch")
     t.add_argument("--cache", type=Path, default=None,
                    help="feature cache folder (default: $TOOTHSEG_FEATURE_CACHE, else ~/.cache/toothseg/features)")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoints in --out")
@@ -71,7 +95,7 @@ def _parser() -> argparse.ArgumentParser:
     f = sub.add_parser("features", help="compute the 600 per-face features (Sec. 4.2) of meshes into a cache folder")
     f.add_argument("inputs", nargs="+", type=Path, metavar="IN", help="mesh files (PLY, OBJ, STL, OFF)")
     f.add_argument("--out", type=Path, required=True, help="cache folder: <mesh sha1>.npy per mesh, index.csv")
-    f.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    f.add_argument("--workers", type=_positive, default=1, help="parallel processes (default 1)")
     f.add_argument("--no-orient", action="store_true", help="inputs are already in the canonical frame")
     f.add_argument("--normalizer", type=Path, default=None,
                    help="also fit per-dimension mean/std on these inputs (give a training split) and save it (.npz)")
@@ -98,13 +122,17 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--viewer", action="store_true",
                    help="also write STEM.html: interactive 3D view (offline), hover shows FDI and confidence, "
                         "legend hides/shows teeth")
+    s.add_argument("--tooth-meshes", action="store_true",
+                   help="also write OUT/STEM_teeth/STEM_FDI.ply: one mesh per tooth, its faces of the input")
     s.add_argument("--recursive", action="store_true", help="folder inputs: also their sub-folders (mirrored in OUT)")
-    s.add_argument("--workers", type=int, default=1, help="parallel processes (default 1: in this process)")
+    s.add_argument("--workers", type=_positive, default=1, help="parallel processes (default 1: in this process)")
     s.add_argument("--executor", choices=("local", "dask"), default="local",
                    help="local (default) process pool, or dask: a Dask distributed cluster (needs --scheduler)")
     s.add_argument("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786")
     s.set_defaults(func=_cmd_segment)
 
+    for command in sub.choices.values():  # --debug also after the subcommand; SUPPRESS keeps one given before
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=debug_help)
     return p
 
 
@@ -119,7 +147,10 @@ def _cmd_segment(args: argparse.Namespace) -> int:
 
     def report(row: Row) -> None:
         if row.status == "error":
-            err.print(f"toothseg: error: {row.error}", style="red")
+            hint = f"; {DEBUG_HINT}" if row.traceback and not args.debug else ""
+            err.print(f"toothseg: error: {row.error}{hint}", style="red")
+            if row.traceback and args.debug:
+                err.print(row.traceback, end="")
         elif row.status == "ok":
             for repair in row.warnings:
                 err.print(f"toothseg: note: {row.path}: {repair}")
@@ -130,7 +161,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     rows = run_batch(args.inputs, args.out, workers=args.workers, executor=args.executor, scheduler=args.scheduler,
                      jaw=args.jaw, model=args.model, recursive=args.recursive,
                      summary=args.out / SUMMARY if folders else None, on_row=report,
-                     render=args.render, viewer=args.viewer)
+                     render=args.render, viewer=args.viewer, tooth_meshes=args.tooth_meshes)
     n = Counter(r.status for r in rows)
     if folders:
         print(f"{len(rows)} scans: {n['ok']} segmented, {n['skipped']} done before, {n['error']} failed; "
@@ -141,8 +172,6 @@ def _cmd_segment(args: argparse.Namespace) -> int:
 def _cmd_features(args: argparse.Namespace) -> int:
     from .features.batch import compute_files, fit_files
 
-    if args.workers < 1:
-        raise InputError("--workers must be at least 1")
     results = compute_files(args.inputs, args.out, workers=args.workers, orient=not args.no_orient)
     failed = [r for r in results if r.error is not None]
     done = [r for r in results if r.error is None]
@@ -156,19 +185,36 @@ def _cmd_features(args: argparse.Namespace) -> int:
     return 2 if failed else 0
 
 
-def _cmd_orient(args: argparse.Namespace) -> int:
+def _orient_line(path: Path, jaw: str) -> str:
+    """The output line of one scan, checked and oriented as segment does (notes on stderr)."""
     from .io import read_mesh
     from .orient import JawDetector, canonical_frame, resolve_jaw
+    from .validate import check_scan
 
-    for path in args.inputs:
-        mesh = read_mesh(path)
-        frame = canonical_frame(mesh)
-        canon = frame.apply(mesh)
-        jaw = resolve_jaw(canon, args.jaw)
-        how = "detected" if args.jaw == "auto" else "given"
-        rows = ";".join(" ".join(f"{v:.6g}" for v in row) for row in frame.matrix[:3])
-        print(f"{path}\t{frame.mode}\t{jaw} ({how}, P(upper)={JawDetector().proba_upper(canon):.3f})\t{rows}")
-    return 0
+    mesh = read_mesh(path)
+    try:
+        checked = check_scan(mesh)
+        frame = canonical_frame(checked.mesh)
+        canon = frame.apply(checked.mesh)
+        jaw_ = resolve_jaw(canon, jaw)
+    except InputError as e:  # the checks' messages do not know the file
+        raise InputError(f"{path}: {e}") from None
+    for repair in checked.repairs:
+        print(f"toothseg: note: {path}: {repair}", file=sys.stderr)
+    how = "detected" if jaw == "auto" else "given"
+    rows = ";".join(" ".join(f"{v:.6g}" for v in row) for row in frame.matrix[:3])
+    return f"{path}\t{frame.mode}\t{jaw_} ({how}, P(upper)={JawDetector().proba_upper(canon):.3f})\t{rows}"
+
+
+def _cmd_orient(args: argparse.Namespace) -> int:
+    failed = 0
+    for path in args.inputs:  # a bad scan is one error line; the others go on
+        try:
+            print(_orient_line(path, args.jaw))
+        except InputError as e:
+            print(f"toothseg: error: {e}", file=sys.stderr)
+            failed += 1
+    return 2 if failed else 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -183,7 +229,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from .io import write_ply
+    from .io import write_mesh
     from .synth import make_arch
 
     try:
@@ -195,7 +241,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         base=args.base, crowding=args.crowding, noise=args.noise, bubbles=args.bubbles,
         attachments=args.attachments, contact=args.contact, third_molar_eruption=args.eruption,
     )
-    print(write_ply(args.out, arch.mesh, arch.labels))
+    for path in write_mesh(args.out, arch.mesh, arch.labels, jaw=arch.jaw):
+        print(path)
     if args.png is not None:
         from .render import render_occlusal
 
@@ -241,14 +288,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    """Run the command line ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
+    args = None
     try:
+        args = _parser().parse_args(argv)
         return int(args.func(args) or 0)
     except InputError as e:
         print(f"toothseg: error: {e}", file=sys.stderr)
-        return 2
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
-        print(f"toothseg: error: {e.strerror}: {e.filename}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("toothseg: interrupted", file=sys.stderr)
@@ -256,6 +302,15 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. `toothseg evaluate --json | head`
         sys.stderr.close()
         return 141
+    except Exception as e:
+        if isinstance(e, OSError) and e.filename is not None:  # a file or folder that cannot be opened or made
+            print(f"toothseg: error: {e.filename}: {e.strerror or e}", file=sys.stderr)
+            return 2
+        if args is not None and args.debug:
+            raise
+        print(f"toothseg: error: unexpected {type(e).__name__}: {' '.join(str(e).split())}; {DEBUG_HINT}",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

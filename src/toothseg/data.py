@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .fdi import Jaw
 from .io import read_scan
 from .mesh import Mesh
@@ -63,16 +64,29 @@ def find_shared_data() -> Path | None:
     return None
 
 
+_MANIFEST_COLUMNS = ("file", "source", "jaw", "vertices", "faces", "teeth", "split")
+"""Columns of ``manifest.csv`` (others are ignored)."""
+
+
 def read_manifest(root: str | Path) -> list[ManifestEntry]:
-    """All rows of ``ROOT/manifest.csv``, in file order."""
-    with open(Path(root) / "manifest.csv", newline="") as fh:
-        return [
-            ManifestEntry(
-                file=r["file"], source=r["source"], jaw=r["jaw"], vertices=int(r["vertices"]),
-                faces=int(r["faces"]), teeth=tuple(int(t) for t in r["teeth"].split()), split=r["split"],
-            )
-            for r in csv.DictReader(fh)
-        ]
+    """All rows of ``ROOT/manifest.csv``, in file order; an :class:`~toothseg.errors.InputError`
+    naming the file (and line) when a column is missing or a value is not what it should be."""
+    path = Path(root) / "manifest.csv"
+    with open(path, newline="") as fh:
+        rows = csv.DictReader(fh)
+        missing = [c for c in _MANIFEST_COLUMNS if c not in (rows.fieldnames or ())]
+        if missing:
+            raise InputError(f"{path}: no column {', '.join(missing)} (a manifest has {', '.join(_MANIFEST_COLUMNS)})")
+        entries = []
+        for r in rows:
+            try:
+                entries.append(ManifestEntry(
+                    file=r["file"], source=r["source"], jaw=r["jaw"], vertices=int(r["vertices"]),
+                    faces=int(r["faces"]), teeth=tuple(int(t) for t in r["teeth"].split()), split=r["split"],
+                ))
+            except (ValueError, TypeError, AttributeError):  # a number that is not one, a short row
+                raise InputError(f"{path}: line {rows.line_num}: not a manifest row {list(r.values())}") from None
+    return entries
 
 
 class SharedDataset(Sequence[Item]):

@@ -22,6 +22,7 @@ __all__ = ["run_demo"]
 def run_demo(out_dir: Path, n_faces: int = 30000, seed: int = 0) -> tuple[list[Path], dict]:
     """Write, segment, picture and score a synthetic upper arch; returns the files and the scores."""
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)  # an --out that cannot be a folder fails before the work
     arch = make_arch("upper", n_faces=n_faces, seed=seed)
     scan = write_ply(out / "demo_upper_scan.ply", arch.mesh)
     seg, written = segment_file(scan, out / "segmented", Segmenter())

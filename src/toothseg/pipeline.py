@@ -171,14 +171,16 @@ class Segmenter:
 def segment_file(
     path: str | Path, out_dir: str | Path, segmenter: Segmenter, jaw: str | None = "auto",
     progress: Callable[[str], None] | None = None, render: bool = False, viewer: bool = False,
+    tooth_meshes: bool = False,
 ) -> tuple[Segmentation, list[Path]]:
     """Segment one scan file and write ``OUT_DIR/STEM.ply`` (the input's vertices and faces in
     their order, face ``label`` = FDI, colours, ``confidence``) and ``OUT_DIR/STEM.json``
     (Teeth3DS: per-vertex ``labels`` and ``instances``); with ``render``, also ``OUT_DIR/STEM.png``
     (:func:`toothseg.render.render_views` of the canonical-frame scan); with ``viewer``, also
-    ``OUT_DIR/STEM.html`` (:func:`toothseg.viewer.write_viewer`: interactive, offline). Returns the
-    result and the files."""
-    from .io import read_scan, write_ply, write_teeth3ds_json
+    ``OUT_DIR/STEM.html`` (:func:`toothseg.viewer.write_viewer`: interactive, offline); with
+    ``tooth_meshes``, also ``OUT_DIR/STEM_teeth/STEM_FDI.ply`` per tooth (its faces, input
+    coordinates; files there of teeth no longer found are removed). Returns the result and the files."""
+    from .io import read_scan, write_ply, write_teeth3ds_json, write_tooth_meshes
 
     p = Path(path)
     scan = read_scan(p)
@@ -204,8 +206,13 @@ def segment_file(
 
             written.append(write_viewer(out / f"{stem}.html", seg.frame.apply(scan.mesh), seg.labels,
                                         seg.confidence, title))
+        if tooth_meshes:
+            written += write_tooth_meshes(out / f"{stem}_teeth", stem, scan.mesh, seg.labels, ".ply")
     except BaseException:
         for w in written:
             w.unlink(missing_ok=True)
         raise
+    if tooth_meshes:  # a tooth found by an earlier run but not now leaves no file behind
+        for stale in set((out / f"{stem}_teeth").glob("*.ply")) - set(written):
+            stale.unlink()
     return seg, written

@@ -42,14 +42,18 @@ class FileResult:
 
 
 def canonical_mesh(path: str | Path, orient: bool = True):
-    """The mesh of ``path``, in the canonical frame unless ``orient`` is False."""
+    """The mesh of ``path``, in the canonical frame unless ``orient`` is False (an
+    :class:`InputError` names the file)."""
     from ..io import read_mesh
 
     mesh = read_mesh(path)
     if orient:
         from ..orient import canonical_frame
 
-        mesh = canonical_frame(mesh).apply(mesh)
+        try:
+            mesh = canonical_frame(mesh).apply(mesh)
+        except InputError as e:  # the frame's messages do not know the file
+            raise InputError(f"{path}: {e}") from None
     return mesh
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..errors import InputError
+from ..errors import InputError, reading
 from ..features import FEATURE_VERSION, N_FEATURES, FeatureNormalizer, compute_features
 from ..mesh import Mesh
 from .models import ARCHITECTURES, build_net, class_probabilities
@@ -74,8 +74,9 @@ def load_model(path: str | Path | None = None) -> NetBundle:
     """The networks saved in ``path`` (default: the bundled model; a name of :data:`BUNDLED`
     that is not a folder here means that bundled model).
 
-    Raises :class:`~toothseg.errors.InputError` when the directory holds no model or when the
-    model was trained on another feature version than the one this toothseg computes.
+    Raises :class:`~toothseg.errors.InputError` when the directory holds no model, a damaged or
+    incomplete one (naming the file), or one trained on another feature version than the one this
+    toothseg computes.
     """
     d = Path(path) if path is not None else default_model_dir()
     if path is not None and str(path) in BUNDLED and not d.exists():
@@ -83,19 +84,25 @@ def load_model(path: str | Path | None = None) -> NetBundle:
     meta_file = d / "meta.json"
     if not meta_file.is_file():
         raise InputError(f"no trained model in {d} (meta.json missing); train one with `toothseg train`")
-    meta = json.loads(meta_file.read_text())
+    with reading(meta_file):
+        meta = json.loads(meta_file.read_text())
+        variant, specs = str(meta["variant"]), meta["tasks"].items()
     if meta.get("feature_version") != FEATURE_VERSION:
         raise InputError(
             f"model in {d} was trained on feature version {meta.get('feature_version')!r}, but this toothseg "
             f"computes feature version {FEATURE_VERSION!r}; retrain it with `toothseg train` on the current features"
         )
     nets = {}
-    for task, spec in meta["tasks"].items():
-        ignore = tuple(spec["ignore"]) if spec["ignore"] else None
-        net = build_net(spec["arch"], spec["n_classes"], ignore)
-        net.load_state_dict(torch.load(d / spec["file"], weights_only=True))
+    for task, spec in specs:
+        with reading(meta_file):
+            ignore = tuple(spec["ignore"]) if spec["ignore"] else None
+            net, weights = build_net(spec["arch"], spec["n_classes"], ignore), d / spec["file"]
+        with reading(weights):
+            net.load_state_dict(torch.load(weights, weights_only=True))
         nets[task] = net.eval()
-    return NetBundle(meta["variant"], nets, FeatureNormalizer.load(d / "normalizer.npz"), meta)
+    with reading(d / "normalizer.npz"):
+        normalizer = FeatureNormalizer.load(d / "normalizer.npz")
+    return NetBundle(variant, nets, normalizer, meta)
 
 
 def teeth_type_probabilities(probs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

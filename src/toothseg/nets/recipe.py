@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from ..data import SharedDataset
+from ..errors import InputError
 from ..features import FeatureCache, FeatureNormalizer, fit_normalizer
 from ..orient import canonical_frame
 from .augment import FeatureAugmenter, coord_columns
@@ -116,8 +117,13 @@ def prepare(
     data: str | Path, cache_dir: str | Path | None = None, seed: int = 0,
     normalizer: FeatureNormalizer | None = None, progress: bool = True,
 ) -> tuple[FeatureNormalizer, list[FaceSet], list[FaceSet]]:
-    """The normaliser (fitted on the train split unless given) and the train and val sets."""
+    """The normaliser (fitted on the train split unless given) and the train and val sets; an
+    :class:`~toothseg.errors.InputError` when the manifest has no train or no val scans."""
     root = Path(data)
+    for split in ("train", "val"):
+        if not SharedDataset(root, split=split).entries:
+            raise InputError(f"{root / 'manifest.csv'}: no scans in the {split} split "
+                             "(training needs train scans and val scans)")
     cache = FeatureCache(cache_dir if cache_dir is not None else default_cache_dir())
     if normalizer is None:
         normalizer = _fit_normalizer(root, cache, seed)
@@ -147,6 +153,18 @@ def train_variant(
     ``eval_faces`` faces per val scan for the final accuracy (None: all)."""
     v = VARIANTS[variant]
     out = Path(out)
+    coords = coord_columns()
+
+    def trainer(task: str, augment: FeatureAugmenter | None = None) -> Trainer:
+        return Trainer(
+            task=task, arch=v.arch, epochs=epochs or EPOCHS[task], faces_per_scan=faces_per_scan,
+            balanced=v.balanced, class_weighted=v.class_weighted, ignore=None if v.use_coord else coords,
+            augment=augment, seed=seed, checkpoint=out / f"checkpoint_{task}.pt", resume=resume,
+            log=log, progress=progress,
+        )
+
+    for task in v.tasks:  # a checkpoint of other parameters fails now, not after the features are loaded
+        trainer(task).load_checkpoint()
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     norm_file = out / "normalizer.npz"
@@ -158,19 +176,13 @@ def train_variant(
     normalizer, train, val = prepared
     normalizer.save(norm_file)
 
-    coords = coord_columns()
     augment = FeatureAugmenter(normalizer)
     nets, training = {}, {}
     for task in v.tasks:
-        trainer = Trainer(
-            task=task, arch=v.arch, epochs=epochs or EPOCHS[task], faces_per_scan=faces_per_scan,
-            balanced=v.balanced, class_weighted=v.class_weighted, ignore=None if v.use_coord else coords,
-            augment=augment, seed=seed, checkpoint=out / f"checkpoint_{task}.pt", resume=resume,
-            log=log, progress=progress,
-        ).fit(train, val)
-        nets[task] = trainer.net_
-        training[task] = {"best_epoch": trainer.best_epoch_, "val_sample_area_acc": trainer.best_val_,
-                          "train_seconds": trainer.train_seconds_, "history": trainer.history_}
+        fitted = trainer(task, augment).fit(train, val)
+        nets[task] = fitted.net_
+        training[task] = {"best_epoch": fitted.best_epoch_, "val_sample_area_acc": fitted.best_val_,
+                          "train_seconds": fitted.train_seconds_, "history": fitted.history_}
 
     bundle = NetBundle(variant, nets, normalizer)
     rows = evaluate_sets(bundle, val, max_faces=eval_faces, seed=seed)

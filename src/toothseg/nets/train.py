@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..errors import InputError, reading
 from ..fdi import Jaw
 from ..labels import area_accuracy
 from .models import build_net, class_probabilities
@@ -163,14 +164,19 @@ class Trainer:
         torch.save(state, tmp)
         os.replace(tmp, path)
 
-    def _load(self) -> dict | None:
+    def load_checkpoint(self) -> dict | None:
+        """The checkpoint's state when resuming from one (else None); an :class:`InputError` when
+        it is unreadable or was written with other parameters (``epochs`` may differ)."""
         if not (self.resume and self.checkpoint is not None and Path(self.checkpoint).is_file()):
             return None
-        state = torch.load(self.checkpoint, weights_only=False)
-        ours = self._config()
-        theirs = {k: state["config"].get(k) for k in ours if k != "epochs"}
-        if {k: v for k, v in ours.items() if k != "epochs"} != theirs:
-            raise ValueError(f"checkpoint {self.checkpoint} was written with other parameters: {state['config']}")
+        with reading(self.checkpoint):
+            state = torch.load(self.checkpoint, weights_only=False)
+            theirs = dict(state["config"])
+        other = {k: (theirs.get(k), v) for k, v in self._config().items() if k != "epochs" and theirs.get(k) != v}
+        if other:
+            raise InputError(f"{self.checkpoint}: written with other parameters ("
+                             + ", ".join(f"{k} {was!r}, now {now!r}" for k, (was, now) in other.items())
+                             + "); resume with those, or train without --resume")
         return state
 
     # ----------------------------------------------------------------------------- training
@@ -182,7 +188,7 @@ class Trainer:
         opt = torch.optim.Adam(net.parameters(), lr=self.lr)
         loss_fn = nn.CrossEntropyLoss(weight=self._class_weights(train))
         vx, vy, va = self._val_sample(val)
-        state = self._load() or {
+        state = self.load_checkpoint() or {
             "config": self._config(), "epoch": 0, "best_val": -1.0, "best_epoch": 0, "bad": 0,
             "history": [], "best_net": None, "seconds": 0.0, "stopped": False,
         }
