@@ -22,12 +22,13 @@ from toothseg.graphcut import LabelOptimizer
 from toothseg.io import read_scan
 from toothseg.mesh import Mesh
 from toothseg.metrics import cut_discrepancy, face_accuracy, tooth_overlaps
+from toothseg.numbering import load_arch_model, number_teeth
 from toothseg.orient import canonical_frame
 from toothseg.refine import fuzzy_refine, refine_full_resolution, smooth_boundaries
 from toothseg.simplify import backproject, subdivide
 from toothseg.simnet import simulate_probabilities
 from toothseg.synth import make_arch
-from toothseg.teeth import DEFAULT_BREADTH, breadth_statistics, number_teeth, split_sticky, tooth_instances
+from toothseg.teeth import DEFAULT_BREADTH, breadth_statistics, split_sticky, tooth_instances
 
 
 def _scans(split: str):
@@ -101,6 +102,7 @@ def bench_time() -> None:
 
 def bench_number() -> None:
     acc, ident, exact = [], [], 0
+    arch = load_arch_model()
     scans = _scans("val")
     for k, (_, s) in enumerate(track(scans, description="numbering val scans")):
         m = canonical_frame(s.mesh).apply(s.mesh)
@@ -110,7 +112,7 @@ def bench_number() -> None:
         types[idx] = LabelOptimizer(lam=100).fit_predict(sub, p8) + 1
         probs = np.full((m.n_faces, 8), 1.0 / 8)
         probs[idx] = p8
-        fdi = number_teeth(m, types, probs, s.jaw)
+        fdi = number_teeth(arch, m, types, probs, jaw=s.jaw).labels
         acc.append(face_accuracy(m, fdi, g))
         teeth = [t for t in tooth_overlaps(m, fdi, g).values() if t["in_gt"]]
         ident.append(np.mean([t["identified"] for t in teeth]))

@@ -257,5 +257,11 @@ def test_cli_train_end_to_end(tmp_path) -> None:
     assert m.meta["train_scans"] == 3 and m.meta["val_scans"] == 2
     assert set(m.meta["val"]["all"]) == {"scans", "teeth", "type", "fdi"} and m.meta["val"]["all"]["scans"] == 2
     assert len(list(cache.directory.glob("*.npy"))) == 5  # every canonical mesh found its cached features
+    from toothseg.numbering import load_arch_model
+
+    assert (out / "arch.json").is_file()
+    arch = load_arch_model(out)  # the numbering's statistics, fitted on the 3 train arches
+    assert arch.stats_["upper"]["present"][7] > 0.9 and arch.stats_["lower"]["present"][7] > 0.9
+    assert arch.stats_["upper"]["present"][0] < 0.05  # no third molars here; the bundled model has 0.09
     assert main(args + ["--resume"]) == 0  # everything already done: loads the checkpoints
     assert main(["train", "--data", str(data), "--out", str(out), "--variant", "nope"]) == 2

@@ -47,9 +47,11 @@ SUMMARY = "summary.csv"
 SAVE_EVERY_S = 2.0
 """Least seconds between two rewrites of the summary during a run."""
 
-COLUMNS = ("file", "status", "jaw", "teeth", "n_teeth", "seconds", "warnings", "error", "outputs",
-           "input_stamp", "settings")
-"""Summary columns. ``teeth`` FDI numbers separated by spaces; ``warnings`` (the input repairs)
+COLUMNS = ("file", "status", "jaw", "teeth", "n_teeth", "confidence", "needs_review", "seconds", "warnings", "error",
+           "outputs", "input_stamp", "settings")
+"""Summary columns. ``teeth`` FDI numbers separated by spaces; ``confidence`` the probability of
+the scan's numbering and ``needs_review`` (``yes``/``no``) whether it is under
+:data:`toothseg.numbering.REVIEW_THRESHOLD`; ``warnings`` (the input repairs)
 and ``outputs`` (file names relative to the output folder) separated by ``"; "``;
 ``input_stamp`` the input's size and modification time; ``settings`` jaw, model and the
 segment_file options that are not at their defaults."""
@@ -69,6 +71,8 @@ class Row:
     status: str
     jaw: str = ""
     teeth: tuple[int, ...] = ()
+    confidence: float | None = None
+    needs_review: bool = False
     seconds: float = 0.0
     warnings: tuple[str, ...] = ()
     error: str = ""
@@ -82,6 +86,8 @@ class Row:
         return {
             "file": str(self.path.resolve()), "status": self.status, "jaw": self.jaw,
             "teeth": " ".join(map(str, self.teeth)), "n_teeth": str(len(self.teeth)),
+            "confidence": "" if self.confidence is None else f"{self.confidence:.4f}",
+            "needs_review": ("yes" if self.needs_review else "no") if self.status in _DONE else "",
             "seconds": f"{self.seconds:.2f}", "warnings": _SEP.join(self.warnings), "error": self.error,
             "outputs": _SEP.join(self.outputs), "input_stamp": self.input_stamp, "settings": self.settings,
         }
@@ -95,10 +101,11 @@ class Row:
         try:
             teeth = tuple(int(t) for t in (rec.get("teeth") or "").split())
             seconds = float(rec.get("seconds") or 0.0)
+            confidence = float(rec["confidence"]) if rec.get("confidence") else None
         except ValueError:
-            teeth, seconds = (), 0.0
-        return cls(Path(rec.get("file") or ""), rec.get("status") or "", rec.get("jaw") or "", teeth, seconds,
-                   items("warnings"), rec.get("error") or "", items("outputs"), rec.get("input_stamp") or "",
+            teeth, seconds, confidence = (), 0.0, None
+        return cls(Path(rec.get("file") or ""), rec.get("status") or "", rec.get("jaw") or "", teeth, confidence,
+                   rec.get("needs_review") == "yes", seconds, items("warnings"), rec.get("error") or "", items("outputs"), rec.get("input_stamp") or "",
                    rec.get("settings") or "")
 
 
@@ -211,7 +218,8 @@ def _run_job(job: _Job, progress: Callable[[str], None] | None = None) -> Row:
     except Exception as e:  # one line per failed file, never a traceback; the other files go on
         return replace(row, status="error", error=_one_line(e, job.path), traceback=_traceback(e),
                        seconds=time.perf_counter() - t0)
-    return replace(row, jaw=seg.jaw, teeth=tuple(seg.teeth), warnings=tuple(seg.repairs),
+    return replace(row, jaw=seg.jaw, teeth=tuple(seg.teeth), confidence=seg.scan_confidence,
+                   needs_review=seg.needs_review, warnings=tuple(seg.repairs),
                    outputs=tuple(str(Path(w).relative_to(job.out)) for w in written),
                    seconds=time.perf_counter() - t0)
 

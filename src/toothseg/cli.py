@@ -154,7 +154,8 @@ def _cmd_segment(args: argparse.Namespace) -> int:
         elif row.status == "ok":
             for repair in row.warnings:
                 err.print(f"toothseg: note: {row.path}: {repair}")
-            print(f"{row.path}: {row.jaw} jaw, teeth {' '.join(map(str, row.teeth))} "
+            review = f", NEEDS REVIEW (numbering confidence {row.confidence:.2f})" if row.needs_review else ""
+            print(f"{row.path}: {row.jaw} jaw, teeth {' '.join(map(str, row.teeth))}{review} "
                   f"({row.seconds:.1f} s) -> {', '.join(str(args.out / o) for o in row.outputs)}", flush=True)
 
     folders = any(p.is_dir() for p in args.inputs)
@@ -269,6 +270,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import shlex
 
     from .nets.recipe import VARIANTS, train_variant
+    from .numbering import ARCH_FILE, fit_arch_model
 
     if args.variant not in VARIANTS:
         raise InputError(f"unknown variant {args.variant!r}; expected one of: {', '.join(VARIANTS)}")
@@ -283,6 +285,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
         faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
     )
+    fit_arch_model(args.data).save(args.out / ARCH_FILE)  # the numbering's statistics, same train split
     print(args.out)
     return 0
 

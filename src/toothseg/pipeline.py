@@ -21,11 +21,12 @@ from .features import compute_features
 from .graphcut import LabelOptimizer
 from .mesh import Mesh
 from .nets import NetBundle, load_model, predict_proba
-from .orient import Frame, canonical_frame, resolve_jaw
+from .numbering import ArchModel, load_arch_model, number_teeth
+from .orient import Frame, JawDetector, canonical_frame, resolve_jaw
 from .refine import refine_full_resolution
 from .regions import rough_regions
 from .simplify import Simplifier, backproject, upsample
-from .teeth import fdi_probabilities, number_teeth
+from .teeth import fdi_probabilities
 from .validate import check_scan
 
 __all__ = ["Segmentation", "Segmenter", "segment_file"]
@@ -38,7 +39,10 @@ class Segmentation:
     ``labels`` (F,) FDI per input face (0 = gingiva), ``confidence`` (F,) the probability of each
     face's label, ``jaw``, the canonical ``frame``, ``stages`` (F,) labels after each stage on the
     input faces (``cnn``, ``graphcut``, ``sticky``, ``refined``), ``timings`` in seconds and the
-    input ``repairs`` made by :func:`toothseg.validate.check_scan`.
+    input ``repairs`` made by :func:`toothseg.validate.check_scan`. From the numbering
+    (:class:`toothseg.numbering.ArchModel`): ``jaw_probability``, ``tooth_confidence`` (FDI → the
+    posterior of its number), ``scan_confidence`` (the probability of the whole numbering, jaw
+    included) and ``needs_review``.
     """
 
     labels: np.ndarray
@@ -49,11 +53,23 @@ class Segmentation:
     stages: dict[str, np.ndarray] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     repairs: tuple[str, ...] = ()
+    jaw_probability: float = 1.0
+    tooth_confidence: dict[int, float] = field(default_factory=dict)
+    scan_confidence: float = 1.0
+    needs_review: bool = False
 
     @property
     def teeth(self) -> list[int]:
         """FDI numbers found."""
         return sorted(int(t) for t in np.unique(self.labels[self.labels > 0]))
+
+    @property
+    def review(self) -> dict:
+        """The numbering's confidence as written to the JSON output."""
+        found = set(self.teeth)
+        return {"needs_review": self.needs_review, "confidence": round(self.scan_confidence, 4),
+                "jaw_probability": round(self.jaw_probability, 4),
+                "tooth_confidence": {str(k): round(v, 4) for k, v in sorted(self.tooth_confidence.items()) if k in found}}
 
 
 class Segmenter:
@@ -69,6 +85,8 @@ class Segmenter:
     refine : run the full-resolution refinement (Sections 4.5–4.6).
     min_tooth_prob : the tooth-type network runs only on faces at least this likely to be a
         tooth (the others cannot become teeth in the graph cut except at its margins).
+    arch : the whole-arch numbering model (:class:`toothseg.numbering.ArchModel`), a model
+        directory holding one, or None: the one stored with ``model`` (else the bundled default's).
     """
 
     def __init__(
@@ -80,6 +98,7 @@ class Segmenter:
         lam_types: float = 100.0,
         refine: bool = True,
         min_tooth_prob: float = 0.02,
+        arch: ArchModel | str | Path | None = None,
     ) -> None:
         self.model = model
         self.target_faces = target_faces
@@ -88,11 +107,18 @@ class Segmenter:
         self.lam_types = lam_types
         self.refine = refine
         self.min_tooth_prob = min_tooth_prob
+        self.arch = arch
 
     def _bundle(self) -> NetBundle:
         if not isinstance(self.model, NetBundle):
             self.model = load_model(self.model)
         return self.model
+
+    def _arch(self) -> ArchModel:
+        if not isinstance(self.arch, ArchModel):
+            where = self.arch if self.arch is not None else self.model
+            self.arch = load_arch_model(where if not isinstance(where, NetBundle) else None)
+        return self.arch
 
     def segment(
         self,
@@ -122,7 +148,8 @@ class Segmenter:
         step("orient")
         frame = canonical_frame(mesh)
         full = frame.apply(mesh)
-        jaw_ = resolve_jaw(full, jaw)
+        given = resolve_jaw(full, jaw) if jaw not in ("auto", None) else None
+        p_upper = 1.0 if given == "upper" else 0.0 if given else JawDetector().proba_upper(full)
 
         step("simplify")
         simplifier = Simplifier(mode=self.simplify_mode, target_faces=self.target_faces)
@@ -138,8 +165,6 @@ class Segmenter:
 
         step("networks")
         p_teeth, p_type = predict_proba(self._bundle(), small, feats, self.min_tooth_prob)
-        side = small.face_centroids[:, 0] * left_sign(jaw_) > 0
-        cnn = fdi_from(jaw_, side, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
 
         step("graphcut")
         teeth = LabelOptimizer(lam=self.lam_teeth).fit_predict(small, p_teeth) == 1
@@ -149,8 +174,11 @@ class Segmenter:
         types = LabelOptimizer(lam=self.lam_types).fit_predict(small, p9, free=teeth)
 
         step("numbering")
-        fdi_small = number_teeth(small, types, p_type, jaw_)
+        num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given)
+        jaw_, fdi_small = num.jaw, num.labels
         classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
+        side = small.face_centroids[:, 0] * left_sign(jaw_) > 0
+        cnn = fdi_from(jaw_, side, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
 
         step("backproject")
         to_full = (lambda v: backproject(small, full, v)) if simplified else (lambda v: v)
@@ -165,7 +193,9 @@ class Segmenter:
         conf = probs_full[np.arange(full.n_faces), np.searchsorted(classes, labels).clip(0, len(classes) - 1)]
         step("done")
         timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
-        return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings)
+        return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings,
+                            jaw_probability=num.p_jaw, scan_confidence=num.confidence, needs_review=num.needs_review,
+                            tooth_confidence=num.per_fdi())
 
 
 def segment_file(
@@ -194,8 +224,9 @@ def segment_file(
     try:  # every file or none (each one is written atomically)
         written.append(write_ply(out / f"{stem}.ply", scan.mesh, seg.labels, seg.confidence))
         written.append(write_teeth3ds_json(out / f"{stem}.json", scan.mesh, seg.labels, seg.jaw,
-                                           scan.id_patient or stem.split("_")[0]))
-        title = f"{stem}: {seg.jaw} jaw, {len(seg.teeth)} teeth"
+                                           scan.id_patient or stem.split("_")[0], seg.review))
+        title = f"{stem}: {seg.jaw} jaw, {len(seg.teeth)} teeth, numbering confidence {seg.scan_confidence:.2f}"
+        title += " — NEEDS REVIEW" if seg.needs_review else ""
         if render:
             from .render import render_views
 

@@ -45,9 +45,12 @@ def read_teeth3ds_json(path: Path, mesh: Mesh) -> tuple[np.ndarray, Jaw | None, 
 
 
 def write_teeth3ds_json(
-    path: str | Path, mesh: Mesh, face_labels: np.ndarray, jaw: Jaw, id_patient: str = ""
+    path: str | Path, mesh: Mesh, face_labels: np.ndarray, jaw: Jaw, id_patient: str = "",
+    review: dict | None = None,
 ) -> Path:
-    """Write per-vertex labels (face → vertex rule of :mod:`toothseg.labels`) and instances."""
+    """Write per-vertex labels (face → vertex rule of :mod:`toothseg.labels`) and instances;
+    ``review`` (e.g. ``needs_review``, ``confidence``, ``jaw_probability``, ``tooth_confidence``)
+    adds its keys to the document."""
     vl = face_to_vertex(mesh, face_labels)
     doc = {
         "id_patient": id_patient,
@@ -55,7 +58,7 @@ def write_teeth3ds_json(
         "labels": vl.astype(int).tolist(),
         "instances": instances_from_labels(vl).astype(int).tolist(),
         "face_labels": np.asarray(face_labels).astype(int).tolist(),
-    }
+    } | (review or {})
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(doc))
     return Path(path)

@@ -1,0 +1,182 @@
+"""The whole-arch numbering (toothseg.numbering) on real scans: identification, jaw, review flags,
+missing teeth (issue [numbering]).
+
+Runs the pipeline once per scan of the chosen splits with the jaw detected, records what
+:meth:`toothseg.numbering.ArchModel.number` receives (instances and type probabilities on the
+networks' mesh, the geometric jaw prior), then scores on the full scans:
+
+* ``numbering``: FDI identification (pooled over teeth and mean per scan), area accuracy, jaw
+  right, without refinement (the 16k-face shared scans barely need it), per split and source;
+* ``review``: every scan's confidence against whether its numbering has an error, as a curve
+  (share of scans with an error flagged against share of correct scans flagged) and the
+  confusion at :data:`toothseg.numbering.REVIEW_THRESHOLD`;
+* ``missing``: each scan again with one ground-truth tooth removed at the numbering stage
+  (its instance(s) made gingiva, the gap left open), every tooth of every scan in turn;
+  identification of the remaining teeth per FDI position (type 1..8);
+* ``real-missing``: the scans with fewer than 14 teeth, listed with their result.
+
+``--arch DIR_OR_JSON`` numbers with another chain model (e.g. one fitted without a source).
+
+    nice .venv/bin/python benchmarks/numbering.py --splits val test [--arch FILE] [--limit N] \\
+        [--plot docs/review_flags.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from rich.progress import track
+
+from toothseg import numbering
+from toothseg.data import SharedDataset, find_shared_data
+from toothseg.fdi import tooth_type
+from toothseg.mesh import Mesh
+from toothseg.metrics import face_accuracy, tooth_overlaps
+from toothseg.numbering import REVIEW_THRESHOLD, ArchModel, load_arch_model
+from toothseg.pipeline import Segmenter
+from toothseg.simplify import backproject
+
+
+def record(splits: list[str], limit: int | None) -> list[dict]:
+    """Per scan: the item, its full canonical mesh and the numbering's inputs."""
+    seen: list[tuple] = []
+    original = numbering.ArchModel.number
+
+    def spy(self, mesh, inst, type_probs, jaw_prior=None, jaw=None):
+        seen.append((mesh, np.asarray(inst).copy(), np.asarray(type_probs), jaw_prior))
+        return original(self, mesh, inst, type_probs, jaw_prior=jaw_prior, jaw=jaw)
+
+    numbering.ArchModel.number = spy
+    try:
+        seg = Segmenter(refine=False)
+        items = list(SharedDataset(find_shared_data(), split=splits))[:limit]
+        out = []
+        for item in track(items, description=f"pipeline on {len(items)} scans"):
+            res = seg.segment(item.mesh)
+            out.append({"item": item, "full": res.frame.apply(item.mesh), "inputs": seen[-1]})
+    finally:
+        numbering.ArchModel.number = original
+    return out
+
+
+def score(run: dict, model: ArchModel, inst: np.ndarray | None = None, drop: int | None = None) -> dict:
+    """Number one recorded scan (optionally with other instances) and score it on the full scan;
+    ``drop``: a ground-truth tooth removed, not counted."""
+    small, rec_inst, probs, prior = run["inputs"]
+    item, full = run["item"], run["full"]
+    num = model.number(small, rec_inst if inst is None else inst, probs, jaw_prior=prior)
+    labels = backproject(small, full, num.labels) if small.n_faces != full.n_faces else num.labels
+    gt = np.where(item.labels == drop, 0, item.labels) if drop else item.labels
+    teeth = [t for t in tooth_overlaps(full, labels, gt).values() if t["in_gt"]]
+    ok = [bool(t["identified"]) for t in teeth]
+    return {"acc": face_accuracy(full, labels, gt), "n": len(ok), "k": sum(ok), "jaw_ok": num.jaw == item.jaw,
+            "conf": num.confidence, "review": num.needs_review}
+
+
+def _ident(rows: list[dict]) -> str:
+    k, n = sum(r["k"] for r in rows), sum(r["n"] for r in rows)
+    return f"{k}/{n} = {k / max(n, 1):.4f} | {np.mean([r['k'] / max(r['n'], 1) for r in rows]):.4f}"
+
+
+def table_numbering(runs: list[dict], model: ArchModel) -> list[dict]:
+    rows = []
+    for run in runs:
+        it = run["item"]
+        rows.append({"name": it.name, "split": it.split, "source": it.source, **score(run, model)})
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["split"], r["source"])].append(r)
+        groups[(r["split"], "all")].append(r)
+    print("| split | source | scans | FDI identification, pooled | per scan | area accuracy | jaw right | scans all right |")
+    print("|---|---|---|---|---|---|---|---|")
+    for (split, source), rr in sorted(groups.items()):
+        print(f"| {split} | {source} | {len(rr)} | {_ident(rr)} | {np.mean([r['acc'] for r in rr]):.4f} | "
+              f"{sum(r['jaw_ok'] for r in rr)}/{len(rr)} | {sum(r['k'] == r['n'] for r in rr)}/{len(rr)} |")
+    bad = [f"{r['name']} ({r['k']}/{r['n']}{', jaw wrong' if not r['jaw_ok'] else ''}, conf {r['conf']:.2f})"
+           for r in rows if r["k"] < r["n"]]
+    print("\nscans with a numbering error:", "; ".join(bad) or "none")
+    return rows
+
+
+def table_review(rows: list[dict], plot: Path | None) -> None:
+    err = np.array([r["k"] < r["n"] or not r["jaw_ok"] for r in rows])
+    conf = np.array([r["conf"] for r in rows])
+    ths = np.r_[0.0, np.unique(conf), 1.0 + 1e-9]
+    tpr = np.array([(conf[err] < t).mean() if err.any() else np.nan for t in ths])
+    fpr = np.array([(conf[~err] < t).mean() for t in ths])
+    flag = conf < REVIEW_THRESHOLD
+    print(f"\nreview flags at REVIEW_THRESHOLD = {REVIEW_THRESHOLD}: scans with an error flagged "
+          f"{(flag & err).sum()}/{err.sum()}, correct scans flagged {(flag & ~err).sum()}/{(~err).sum()}")
+    print("| threshold | errors flagged | correct flagged |\n|---|---|---|")
+    for t in (0.1, 0.3, 0.5, 0.7, 0.9, 0.95, 0.99):
+        print(f"| {t} | {(conf[err] < t).sum()}/{err.sum()} | {(conf[~err] < t).sum()}/{(~err).sum()} |")
+    if plot is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(4.5, 4))
+        ax.step(fpr, tpr, where="post")
+        i = int(np.searchsorted(ths, REVIEW_THRESHOLD))
+        ax.plot(fpr[i], tpr[i], "o", label=f"threshold {REVIEW_THRESHOLD}")
+        ax.set_xlabel("correct scans flagged")
+        ax.set_ylabel("scans with a numbering error flagged")
+        ax.set_title(f"review flags ({len(rows)} scans, {err.sum()} with an error)", fontsize=9)
+        ax.legend(loc="lower right")
+        fig.tight_layout()
+        fig.savefig(plot, dpi=110)
+        print(f"curve: {plot}")
+
+
+def table_missing(runs: list[dict], model: ArchModel) -> None:
+    by_type: dict[int, list[dict]] = defaultdict(list)
+    for run in track(runs, description="one tooth removed"):
+        small, inst, _, _ = run["inputs"]
+        gt_small = backproject(run["full"], small, run["item"].labels) if small.n_faces != run["full"].n_faces \
+            else run["item"].labels
+        for fdi in np.unique(gt_small[gt_small > 0]):
+            share = np.bincount(inst[gt_small == fdi], minlength=inst.max() + 1)
+            gone = [i for i in np.flatnonzero(share) if i and share[i] > 0.5 * (inst == i).sum()]
+            by_type[int(tooth_type(fdi))].append(score(run, model, np.where(np.isin(inst, gone), 0, inst), int(fdi)))
+    print("\n| tooth removed (type) | cases | identification of the others, pooled | per scan | scans all right |")
+    print("|---|---|---|---|---|")
+    allrows = []
+    for t in sorted(by_type):
+        rr = by_type[t]
+        allrows += rr
+        print(f"| {t} | {len(rr)} | {_ident(rr)} | {sum(r['k'] == r['n'] for r in rr)}/{len(rr)} |")
+    print(f"| all | {len(allrows)} | {_ident(allrows)} | {sum(r['k'] == r['n'] for r in allrows)}/{len(allrows)} |")
+
+
+def table_real_missing(rows: list[dict]) -> None:
+    ds = {e.file: e for e in SharedDataset(find_shared_data()).entries}
+    print("\n| scan with < 14 teeth | teeth | identified |\n|---|---|---|")
+    for r in rows:
+        e = ds[r["name"]]
+        if len(e.teeth) < 14:
+            print(f"| {r['name']} | {' '.join(map(str, e.teeth))} | {r['k']}/{r['n']} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--splits", nargs="+", default=["val", "test"])
+    ap.add_argument("--arch", type=Path, default=None, help="chain model: a model folder or an arch JSON")
+    ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--plot", type=Path, default=None, help="write the review-flag curve here (PNG)")
+    ap.add_argument("--skip-missing", action="store_true")
+    args = ap.parse_args()
+    model = ArchModel.load(args.arch) if args.arch and args.arch.suffix == ".json" else load_arch_model(args.arch)
+    runs = record(args.splits, args.limit)
+    rows = table_numbering(runs, model)
+    table_review(rows, args.plot)
+    table_real_missing(rows)
+    if not args.skip_missing:
+        table_missing(runs, model)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,485 @@
+"""Whole-arch FDI numbering: one probabilistic chain model of a jaw's teeth (issue [numbering]).
+
+Follows ToothInstanceNet (van Nistelrooij et al., 3DTeethLand, Int Dent J 2025): the tooth
+instances of a scan are ordered in one chain around the arch (:func:`arch_parameter`),
+and each is given one of the jaw's 16 positions, strictly increasing along the chain, by Viterbi
+decoding of a chain model whose parts are all learned from the ground-truth teeth of the train
+split (:meth:`ArchModel.fit`), with every scan also counted mirrored (left and right swapped):
+
+* **positions**: in canonical-x order, ``p = 0..15`` from the −x end to the +x end; position ``p``
+  is tooth type ``8 − p`` (``p < 8``) or ``p − 7``; whether +x is the patient's left depends on the
+  jaw (:func:`toothseg.fdi.left_sign`), so :func:`position_fdi` names them per jaw;
+* **per tooth** (emission): its pooled type probabilities from the tooth-type network, a Gaussian
+  over its size (mesiodistal and buccolingual breadth, crown height, √area) per jaw and tooth
+  type, and a Gaussian over its centroid's x per jaw and position;
+* **per step** (transition) from position ``s`` to ``t > s``: a Gaussian over the centroid offset
+  (canonical xy) of the two teeth, learned per pair, skips included, so that the gap a missing
+  tooth leaves has its own shape; and the prior that the teeth between them are missing
+  (per-position presence rates). The teeth before the first and after the last instance are
+  missing or outside the scan, priced by :attr:`ArchModel.end_weight` × their absence cost.
+
+Every learned density is mixed with a broad outlier density (:attr:`ArchModel.outlier`), so that a
+merged or cut tooth costs a bounded amount. :meth:`ArchModel.number` scores both jaws (the geometric
+:class:`~toothseg.orient.JawDetector` as their prior), decodes the best numbering by Viterbi and the
+per-tooth posteriors by forward–backward; the probability of the whole chosen numbering (jaw and
+positions) is the scan's confidence (:data:`REVIEW_THRESHOLD`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.special import logsumexp
+
+from .errors import reading
+from .io.atomic import atomic_path
+from .fdi import JAWS, Jaw, fdi_from, jaw_of, left_sign, tooth_type
+from .mesh import Mesh
+from .nets.predict import BUNDLED, default_model_dir
+from .teeth import segment_instances
+
+__all__ = [
+    "ARCH_FILE", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE", "REVIEW_THRESHOLD", "position_fdi", "fdi_position", "TeethDescriptors",
+    "arch_parameter", "describe_teeth", "Numbering", "ArchModel",
+]
+
+#: the chain model's file in a model directory (beside the networks, :mod:`toothseg.nets.predict`)
+ARCH_FILE = "arch.json"
+N_POS = 16
+#: tooth type 1..8 of each of the 16 chain positions (−x end first)
+POS_TYPE = np.r_[np.arange(8, 0, -1), np.arange(1, 9)]
+#: a scan whose numbering (jaw and every tooth's number together) has a posterior probability
+#: under this is flagged ``needs_review`` (chosen on val + test: docs/RESULTS.md, "Review flags")
+REVIEW_THRESHOLD = 0.5
+_MAX_STEP = 5  # learned offset densities for steps of up to 4 skipped teeth; longer ones composed
+#: variance (mm²) added to every learned size covariance: patients differ more than any one source shows
+_SIZE_FLOOR = 0.5
+#: Gaussians per tooth type in the size density: a second mode holds e.g. the deciduous second
+#: molars (molar-sized) that sit where the second premolars will, labelled as those
+_SIZE_MODES = 2
+#: spread (mm) of the centroid offset between two pieces of one tooth (a repeated position)
+_REPEAT_MM = 3.0
+
+
+def position_fdi(jaw: Jaw) -> np.ndarray:
+    """(16,) FDI number of each chain position of ``jaw`` (−x end first)."""
+    plus_is_left = left_sign(jaw) > 0
+    return fdi_from(jaw, (np.arange(N_POS) >= 8) == plus_is_left, POS_TYPE)
+
+
+def fdi_position(jaw: Jaw, fdi: np.ndarray) -> np.ndarray:
+    """Chain position of FDI numbers of ``jaw`` (−1 for gingiva or the other jaw's numbers)."""
+    lut = np.full(100, -1, dtype=np.int64)
+    lut[position_fdi(jaw)] = np.arange(N_POS)
+    return lut[np.clip(np.asarray(fdi, dtype=np.int64), 0, 99)]
+
+
+@dataclass
+class TeethDescriptors:
+    """What the chain model sees of K tooth instances, in arch order (−x end first).
+
+    ``ids`` (K,) instance ids; ``centroid`` (K, 3) area-weighted, canonical frame; ``size`` (K, 4)
+    mesiodistal and buccolingual breadth, crown height (mm) and √area; ``type_prob`` (K, 8)
+    area-weighted mean type probabilities; ``weight`` (K,) area over the median instance area,
+    at most 1 (a fragment's evidence counts less)."""
+
+    ids: np.ndarray
+    centroid: np.ndarray
+    size: np.ndarray
+    type_prob: np.ndarray
+    weight: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def mirrored(self) -> "TeethDescriptors":
+        """Left and right swapped: x negated and the chain reversed."""
+        c = self.centroid[::-1] * np.array([-1.0, 1.0, 1.0])
+        return TeethDescriptors(self.ids[::-1], c, self.size[::-1], self.type_prob[::-1], self.weight[::-1])
+
+
+def describe_teeth(mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray | None = None) -> TeethDescriptors:
+    """Descriptors of the instances ``inst`` (F,) (0 = gingiva) of a canonical-frame mesh.
+
+    The mesiodistal direction of a tooth is the chain's direction through it (from the previous
+    to the next tooth's centroid), the buccolingual one its perpendicular in the occlusal plane;
+    breadths and height are extents of the face centroids. ``type_probs`` (F, 8) may be None
+    (ground truth: uniform)."""
+    inst = np.asarray(inst, dtype=np.int64)
+    k = int(inst.max()) + 1 if inst.size else 1
+    a = mesh.face_areas
+    area = np.bincount(inst, weights=a, minlength=k)
+    ids = np.flatnonzero(area > 0)
+    ids = ids[ids > 0]
+    c = mesh.face_centroids
+    w = np.maximum(area, 1e-300)
+    cent = np.stack([np.bincount(inst, weights=a * c[:, d], minlength=k) / w for d in range(3)], axis=1)[ids]
+    order = np.argsort(arch_parameter(cent[:, :2], area[ids]), kind="stable")
+    ids, cent = ids[order], cent[order]
+    if type_probs is None:
+        tp = np.full((len(ids), 8), 1.0 / 8)
+    else:
+        p = np.asarray(type_probs, dtype=np.float64)
+        tp = np.stack([np.bincount(inst, weights=a * p[:, t], minlength=k) for t in range(8)], 1)[ids] / w[ids, None]
+    size = np.zeros((len(ids), 4))
+    for j, i in enumerate(ids):
+        nxt, prv = cent[min(j + 1, len(ids) - 1), :2], cent[max(j - 1, 0), :2]
+        md = nxt - prv if len(ids) > 1 else np.array([1.0, 0.0])
+        md = md / max(np.linalg.norm(md), 1e-12)
+        pts = c[inst == i]
+        u, v = pts[:, :2] @ md, pts[:, :2] @ np.array([-md[1], md[0]])
+        size[j] = [np.ptp(u), np.ptp(v), np.ptp(pts[:, 2]), np.sqrt(area[i])]
+    med = np.median(area[ids]) if len(ids) else 1.0
+    return TeethDescriptors(ids, cent, size, tp, np.minimum(1.0, area[ids] / med))
+
+
+def arch_parameter(xy: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(K,) position of K tooth centroids along the arch: arc length (mm, from the −x end) of their
+    nearest point on the parabola ``y = c0 + c1 x + c2 x²`` fitted to them (weighted least squares).
+    A tooth pushed out of the arch (palatally, buccally) keeps its place between its neighbours,
+    which an angle around a centre or the x order would not give it. Fewer than 3 teeth: x."""
+    if len(xy) < 3:
+        return xy[:, 0].astype(np.float64)
+    sw = np.sqrt(np.asarray(weights, dtype=np.float64))
+    coef = np.linalg.lstsq(np.c_[np.ones(len(xy)), xy[:, 0], xy[:, 0] ** 2] * sw[:, None], xy[:, 1] * sw, rcond=None)[0]
+    xs = np.linspace(xy[:, 0].min() - 15.0, xy[:, 0].max() + 15.0, 2001)
+    curve = np.c_[xs, coef[0] + coef[1] * xs + coef[2] * xs ** 2]
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))]
+    nearest = np.argmin(((xy[:, None, :] - curve[None]) ** 2).sum(-1), axis=1)
+    return arc[nearest]
+
+
+def _gauss_logpdf(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """log N(x; mean, cov) over the last axis (x (..., d), mean (..., d), cov (..., d, d))."""
+    d = x.shape[-1]
+    diff = x - mean
+    sol = np.linalg.solve(cov, diff[..., None])[..., 0]
+    _, logdet = np.linalg.slogdet(cov)
+    return -0.5 * ((diff * sol).sum(-1) + logdet + d * np.log(2 * np.pi))
+
+
+def _fit_mixture(x: np.ndarray, modes: int, floor: float, iters: int = 100) -> tuple[np.ndarray, ...]:
+    """Gaussian mixture of (N, d) samples by EM, started from quantiles of their first principal
+    component (deterministic); ``floor`` added to every covariance's diagonal. Returns (C,)
+    weights, (C, d) means, (C, d, d) covariances."""
+    n, d = x.shape
+    u = (x - x.mean(0)) @ np.linalg.eigh(np.cov(x.T))[1][:, -1]
+    resp = np.stack([(np.argsort(np.argsort(u)) * modes // n) == c for c in range(modes)], 1).astype(np.float64)
+    for _ in range(iters):
+        nk = resp.sum(0) + 1e-9
+        w, mean = nk / n, (resp.T @ x) / nk[:, None]
+        diff = x[None] - mean[:, None]
+        cov = np.einsum("cn,cni,cnj->cij", resp.T, diff, diff) / nk[:, None, None] + floor * np.eye(d)
+        logp = _gauss_logpdf(x[:, None, :], mean[None], cov[None]) + np.log(w)[None]
+        resp = np.exp(logp - logsumexp(logp, axis=1, keepdims=True))
+    return w, mean, cov
+
+
+def _robust(logpdf: np.ndarray, outlier: float, log_floor: float) -> np.ndarray:
+    """log((1 − η) N + η · floor): a learned density mixed with a broad outlier density."""
+    return np.logaddexp(np.log1p(-outlier) + logpdf, np.log(outlier) + log_floor)
+
+
+@dataclass
+class Numbering:
+    """Result of :meth:`ArchModel.number`: ``labels`` (F,) FDI per face, the ``jaw`` and
+    ``p_jaw`` its probability, ``tooth_fdi`` / ``tooth_confidence`` per instance (arch order; the
+    posterior of its number), ``confidence`` the probability of the whole numbering, and
+    ``needs_review`` (``confidence < threshold``)."""
+
+    labels: np.ndarray
+    jaw: Jaw
+    p_jaw: float
+    tooth_fdi: np.ndarray
+    tooth_confidence: np.ndarray
+    confidence: float
+    needs_review: bool
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def per_fdi(self) -> dict[int, float]:
+        """FDI number → confidence (the lowest, if two instances share the number)."""
+        out: dict[int, float] = {}
+        for f, c in zip(self.tooth_fdi.tolist(), self.tooth_confidence.tolist()):
+            out[f] = min(c, out.get(f, 1.0))
+        return out
+
+
+class ArchModel:
+    """The whole-arch chain model (module docstring): fit on ground truth, number instances.
+
+    Parameters
+    ----------
+    outlier : weight η of the broad density mixed into every learned one.
+    repeat : log-cost of two consecutive instances at one position (one tooth in two pieces).
+    end_weight : share of the missing-tooth cost charged for the positions before the first and
+        after the last instance (0: a scan may stop anywhere, as a partial arch does).
+    type_weight : weight of the type network's log-probabilities against the geometric terms.
+    shrink : pseudo-count pulling each learned covariance toward its pooled (or composed) prior.
+    p_min : floor of the pooled type probabilities.
+    shift_sd : the least prior spread (mm) of the arch's shift in x (the frame's x = 0 off the midline).
+    review_threshold : scans whose numbering is less likely than this get ``needs_review``.
+    """
+
+    def __init__(self, outlier: float = 0.02, repeat: float = np.log(1e-3), end_weight: float = 0.5,
+                 type_weight: float = 1.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
+                 review_threshold: float = REVIEW_THRESHOLD) -> None:
+        self.outlier = outlier
+        self.repeat = repeat
+        self.end_weight = end_weight
+        self.type_weight = type_weight
+        self.shrink = shrink
+        self.p_min = p_min
+        self.shift_sd = shift_sd
+        self.review_threshold = review_threshold
+        self.stats_: dict[str, dict[str, np.ndarray]] = {}
+
+    # ------------------------------------------------------------------ learning
+    def fit(self, scans) -> "ArchModel":
+        """Learn the densities from ``(canonical mesh, FDI face labels)`` pairs (ground truth),
+        each scan counted as it is and mirrored."""
+        chains: dict[str, list[tuple[np.ndarray, TeethDescriptors]]] = {j: [] for j in JAWS}
+        for mesh, labels in scans:
+            lab = np.asarray(labels, dtype=np.int64)
+            jaw = jaw_of(lab)
+            if jaw is None:
+                continue
+            d = describe_teeth(mesh, np.where(lab > 0, lab, 0))
+            pos = fdi_position(jaw, d.ids)
+            order = np.argsort(pos, kind="stable")
+            d = TeethDescriptors(d.ids[order], d.centroid[order], d.size[order], d.type_prob[order], d.weight[order])
+            pos = pos[order]
+            chains[jaw] += [(pos, d), (N_POS - 1 - pos[::-1], d.mirrored())]
+        self.stats_ = {j: self._fit_jaw(chains[j]) for j in JAWS if chains[j]}
+        return self
+
+    def _fit_jaw(self, chains: list[tuple[np.ndarray, TeethDescriptors]]) -> dict[str, np.ndarray]:
+        k = self.shrink
+        pos = np.concatenate([p for p, _ in chains])
+        size = np.concatenate([d.size for _, d in chains])
+        x = np.concatenate([d.centroid[:, 0] for _, d in chains])
+        types = POS_TYPE[pos]
+        pooled = np.cov((size - np.array([size[types == t].mean(0) if (types == t).any() else np.zeros(4)
+                                           for t in types])).T) + 1e-3 * np.eye(4)
+        size_w = np.full((9, _SIZE_MODES), 1.0 / _SIZE_MODES)
+        size_mean = np.zeros((9, _SIZE_MODES, 4))
+        size_cov = np.tile(pooled + _SIZE_FLOOR * np.eye(4), (9, _SIZE_MODES, 1, 1))
+        for t in range(1, 9):
+            s = size[types == t]
+            if len(s) >= 10 * _SIZE_MODES:
+                size_w[t], size_mean[t], size_cov[t] = _fit_mixture(s, _SIZE_MODES, _SIZE_FLOOR)
+            elif len(s):
+                size_mean[t] = s.mean(0)
+        x_mean = np.array([x[pos == p].mean() if (pos == p).any() else 0.0 for p in range(N_POS)])
+        # each scan's arch: x ≈ scale · x_mean + shift (least squares); what is left is the tooth's own
+        fits = [np.linalg.lstsq(np.c_[x_mean[p], np.ones(len(p))], d.centroid[:, 0], rcond=None)[0]
+                for p, d in chains if len(p) > 2]
+        scale, shift = np.clip(np.array(fits), [0.8, -9.0], [1.2, 9.0]).T
+        resid = np.concatenate([d.centroid[:, 0] - (a * x_mean[p] + b) for (p, d), a, b in
+                                zip([c for c in chains if len(c[0]) > 2], scale, shift)])
+        pos3 = np.concatenate([p for p, _ in chains if len(p) > 2])
+        x_var = np.array([resid[pos3 == p].var() + 0.25 if (pos3 == p).sum() > 1 else 25.0 for p in range(N_POS)])
+        n_scans = len(chains)
+        present = np.array([(pos == p).sum() for p in range(N_POS)]) / n_scans
+        present = np.clip(present, 0.01, 0.99)
+        # offsets between consecutive present teeth, per (s, t)
+        off: dict[tuple[int, int], list[np.ndarray]] = {}
+        for p, d in chains:
+            for a in range(len(p) - 1):
+                if p[a + 1] > p[a]:
+                    off.setdefault((int(p[a]), int(p[a + 1])), []).append(d.centroid[a + 1, :2] - d.centroid[a, :2])
+        om = np.zeros((N_POS, N_POS, 2))
+        oc = np.tile(25.0 * np.eye(2), (N_POS, N_POS, 1, 1))
+        have = np.zeros((N_POS, N_POS), dtype=bool)
+        for (s, t), v in off.items():
+            if t == s + 1 and len(v) > 2:
+                v = np.asarray(v)
+                om[s, t], oc[s, t] = v.mean(0), np.cov(v.T, bias=True) + 0.25 * np.eye(2)
+                have[s, t] = True
+        for step in range(2, N_POS):  # a skip: composed from the steps it spans, then learned where seen
+            for s in range(N_POS - step):
+                t = s + step
+                m0 = om[s, t - 1] + om[t - 1, t]
+                c0 = oc[s, t - 1] + oc[t - 1, t]
+                v = np.asarray(off.get((s, t), []))
+                if step < _MAX_STEP and len(v) > 1:
+                    n = len(v)
+                    m0 = (n * v.mean(0) + k * m0) / (n + k)
+                    c0 = (n * np.cov(v.T, bias=True) + k * c0) / (n + k) + 0.25 * np.eye(2)
+                om[s, t], oc[s, t] = m0, c0
+        return {"size_weight": size_w, "size_mean": size_mean, "size_cov": size_cov, "x_mean": x_mean, "x_var": x_var,
+                "arch_sd": np.array([max(scale.std(), 0.02), max(shift.std(), 0.5)]),
+                "present": present, "offset_mean": om, "offset_cov": oc}
+
+    # ------------------------------------------------------------------ scoring
+    def _arch_grid(self, st: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The arch hypotheses: (G,) scale and (G,) shift (mm) of the mean arch's x, and their
+        normalised log-prior: Gaussian, the scale with the spread seen in training, the shift with
+        that or :attr:`shift_sd`, whichever is wider (a user's frame may miss the midline more)."""
+        sd_scale, sd_shift = st["arch_sd"]
+        a, b = np.meshgrid(1.0 + 2.0 * sd_scale * np.linspace(-1, 1, 5), np.arange(-9.0, 9.01, 1.0), indexing="ij")
+        a, b = a.ravel(), b.ravel()
+        sd_b = max(sd_shift, self.shift_sd)
+        lp = -0.5 * (((a - 1.0) / sd_scale) ** 2 + (b / sd_b) ** 2)
+        return a, b, lp - logsumexp(lp)
+
+    def _emissions(self, d: TeethDescriptors, st: dict[str, np.ndarray], scale: np.ndarray,
+                   shift: np.ndarray) -> np.ndarray:
+        """(G, K, 16) log-likelihood of each instance at each position, per arch hypothesis."""
+        t = POS_TYPE
+        lt = np.log(np.maximum(d.type_prob[:, t - 1], self.p_min)) * self.type_weight
+        ls = _gauss_logpdf(d.size[:, None, None, :], st["size_mean"][t][None], st["size_cov"][t][None])
+        ls = _robust(logsumexp(ls + np.log(st["size_weight"][t])[None], axis=-1), self.outlier, np.log(1e-4))
+        mu = scale[:, None, None] * st["x_mean"][None, None] + shift[:, None, None]
+        lx = -0.5 * ((d.centroid[None, :, :1] - mu) ** 2 / st["x_var"] + np.log(2 * np.pi * st["x_var"]))
+        lx = _robust(lx, self.outlier, np.log(1.0 / 60.0))
+        return d.weight[None, :, None] * (lt + ls)[None] + d.weight[None, :, None] * lx
+
+    def _transitions(self, d: TeethDescriptors, st: dict[str, np.ndarray]) -> np.ndarray:
+        """(K−1, 16, 16) log-cost of consecutive instances at positions (s, t): the offset density
+        and the missing-teeth prior for t > s; for t = s (one tooth in two pieces) :attr:`repeat`
+        and an offset within :data:`_REPEAT_MM` of zero; −inf for t < s."""
+        k = len(d)
+        if k < 2:
+            return np.zeros((0, N_POS, N_POS))
+        lq = np.log1p(-st["present"])
+        cum = np.r_[0.0, np.cumsum(lq)]  # cum[t] - cum[s+1]: absent cost of positions s+1..t-1
+        s_idx, t_idx = np.meshgrid(np.arange(N_POS), np.arange(N_POS), indexing="ij")
+        absent = cum[np.maximum(t_idx, s_idx + 1)] - cum[np.minimum(s_idx + 1, t_idx)]
+        missing = np.where(t_idx > s_idx, absent + np.log(st["present"])[None, :], 0.0)
+        off = (d.centroid[1:, :2] - d.centroid[:-1, :2])[:, None, None, :]
+        lo = _gauss_logpdf(off, st["offset_mean"][None], st["offset_cov"][None])
+        lo = _robust(lo, self.outlier, np.log(1.0 / 1600.0))
+        w = np.minimum(d.weight[1:], d.weight[:-1])[:, None, None]
+        out = np.where(t_idx > s_idx, w * lo + missing, -np.inf)
+        diag = np.arange(N_POS)
+        near = _gauss_logpdf(off[:, 0, 0], np.zeros(2), _REPEAT_MM ** 2 * np.eye(2))  # two pieces lie close
+        out[:, diag, diag] = self.repeat + _robust(near, self.outlier, np.log(1.0 / 1600.0))[:, None]
+        return out
+
+    def _ends(self, st: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(16,) log-prior of the first and of the last position: the positions outside absent."""
+        lq = np.log1p(-st["present"]) * self.end_weight
+        cum = np.r_[0.0, np.cumsum(lq)]
+        return cum[:-1], cum[-1] - cum[1:]
+
+    def _chain(self, d: TeethDescriptors, jaw: Jaw) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """Viterbi positions (K,), the log-probability of them with the observations, the
+        forward–backward posteriors (K, 16) and the log-evidence, the arch hypotheses
+        (:meth:`_arch_grid`) summed out (the Viterbi path is that of the best hypothesis)."""
+        st = self.stats_[jaw]
+        scale, shift, lp = self._arch_grid(st)
+        em = self._emissions(d, st, scale, shift)  # (G, K, 16)
+        tr = self._transitions(d, st)
+        start, end = self._ends(st)
+        k, g = len(d), len(scale)
+        v = lp[:, None] + start + em[:, 0]
+        fw = [v.copy()]
+        back = np.zeros((k, g, N_POS), dtype=np.int64)
+        for i in range(1, k):
+            m = v[:, :, None] + tr[i - 1][None]
+            back[i] = m.argmax(1)
+            v = m.max(1) + em[:, i]
+            fw.append(logsumexp(fw[-1][:, :, None] + tr[i - 1][None], axis=1) + em[:, i])
+        v = v + end
+        best = np.unravel_index(int(v.argmax()), v.shape)
+        path = np.empty(k, dtype=np.int64)
+        path[-1] = best[1]
+        for i in range(k - 1, 0, -1):
+            path[i - 1] = back[i, best[0], path[i]]
+        bw = [np.broadcast_to(end, (g, N_POS))]
+        for i in range(k - 1, 0, -1):
+            bw.append(logsumexp(tr[i - 1][None] + (em[:, i] + bw[-1])[:, None, :], axis=2))
+        fwa, bwa = np.stack(fw, 1), np.stack(bw[::-1], 1)  # (G, K, 16)
+        log_z = float(logsumexp(fwa[:, -1] + end))
+        post = np.exp(logsumexp(fwa + bwa, axis=0) - log_z)
+        steps = tr[np.arange(k - 1), path[:-1], path[1:]].sum() if k > 1 else 0.0
+        joint = lp + start[path[0]] + em[:, np.arange(k), path].sum(1) + steps + end[path[-1]]
+        return path, float(logsumexp(joint)), post, log_z
+
+    def number(self, mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray,
+               jaw_prior: float | None = None, jaw: Jaw | None = None) -> Numbering:
+        """Number the instances ``inst`` (F,) of a canonical-frame mesh from (F, 8) type
+        probabilities: both jaws scored (``jaw_prior`` = P(upper) from the geometry, default
+        0.5) unless ``jaw`` is given."""
+        d = describe_teeth(mesh, inst, type_probs)
+        if len(d) == 0:
+            j = jaw or ("upper" if (jaw_prior or 0.5) >= 0.5 else "lower")
+            return Numbering(np.zeros(mesh.n_faces, np.int64), j, 1.0, np.zeros(0, np.int64), np.zeros(0), 1.0, False)
+        jaws = (jaw,) if jaw is not None else JAWS
+        pu = 0.5 if jaw_prior is None else float(np.clip(jaw_prior, 1e-6, 1 - 1e-6))
+        res = {j: self._chain(d, j) for j in jaws}
+        log_post = {j: res[j][3] + np.log(pu if j == "upper" else 1 - pu) for j in jaws}
+        norm = logsumexp(list(log_post.values()))
+        best = max(jaws, key=lambda j: log_post[j])
+        path, vit, post, log_z = res[best]
+        p_jaw = float(np.exp(log_post[best] - norm))
+        conf = p_jaw * float(np.exp(vit - log_z))
+        fdi = position_fdi(best)[path]
+        lut = np.zeros(int(np.asarray(inst).max()) + 1, dtype=np.int64)
+        lut[d.ids] = fdi
+        return Numbering(lut[np.asarray(inst, dtype=np.int64)], best, p_jaw, fdi,
+                         post[np.arange(len(d)), path] * p_jaw, conf, conf < self.review_threshold, d.ids)
+
+    # ------------------------------------------------------------------ storage
+    def params(self) -> dict:
+        return {"outlier": self.outlier, "repeat": self.repeat, "end_weight": self.end_weight,
+                "type_weight": self.type_weight, "shrink": self.shrink, "p_min": self.p_min, "shift_sd": self.shift_sd,
+                "review_threshold": self.review_threshold}
+
+    def save(self, path: str | Path) -> Path:
+        """Write parameters and learned statistics as JSON."""
+        doc = {"params": self.params(),
+               "stats": {j: {k: v.tolist() for k, v in s.items()} for j, s in self.stats_.items()}}
+        with atomic_path(path) as tmp:
+            tmp.write_text(json.dumps(doc))
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ArchModel":
+        doc = json.loads(Path(path).read_text())
+        m = cls(**doc["params"])
+        m.stats_ = {j: {k: np.asarray(v, dtype=np.float64) for k, v in s.items()} for j, s in doc["stats"].items()}
+        return m
+
+
+def load_arch_model(model: str | Path | None = None) -> ArchModel:
+    """The chain model of a model directory (``ARCH_FILE``), or of a bundled model by name
+    (default: the bundled default model); a directory without one gets the bundled default's."""
+    d = Path(model) if model is not None else default_model_dir()
+    if model is not None and str(model) in BUNDLED and not d.exists():
+        d = default_model_dir(str(model))
+    f = d / ARCH_FILE
+    if not f.is_file():
+        f = default_model_dir() / ARCH_FILE
+    with reading(f):
+        return ArchModel.load(f)
+
+
+def fit_arch_model(data: str | Path, split: str = "train", model: ArchModel | None = None) -> ArchModel:
+    """:meth:`ArchModel.fit` on the ground truth of one split of a shared-data folder (each scan in
+    its canonical frame, :func:`toothseg.orient.canonical_frame`)."""
+    from rich.progress import track
+
+    from .data import SharedDataset
+    from .orient import canonical_frame
+
+    ds = SharedDataset(Path(data), split=split)
+    scans = ((canonical_frame(it.mesh).apply(it.mesh), it.labels)
+             for it in track(ds, description=f"arch model ({split})", total=len(ds), transient=True))
+    return (model or ArchModel()).fit(scans)
+
+
+def number_teeth(model: ArchModel, mesh: Mesh, type_labels: np.ndarray, type_probs: np.ndarray,
+                 jaw_prior: float | None = None, jaw: Jaw | None = None) -> Numbering:
+    """Instances of a type labelling (:func:`toothseg.teeth.segment_instances`) numbered by
+    ``model``. The sticky split needs a jaw (its teeth's breadths) before the model has chosen
+    one: the given ``jaw``, else the prior's; if the model then chooses the other jaw, the split
+    is redone with that jaw's breadths and the teeth numbered again."""
+    guess = jaw or ("upper" if (0.5 if jaw_prior is None else jaw_prior) >= 0.5 else "lower")
+    num = model.number(mesh, segment_instances(mesh, type_labels, type_probs, guess), type_probs, jaw_prior, jaw)
+    if num.jaw != guess:
+        num = model.number(mesh, segment_instances(mesh, type_labels, type_probs, num.jaw), type_probs, jaw_prior, jaw)
+    return num
