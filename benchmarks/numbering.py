@@ -15,10 +15,13 @@ networks' mesh, the geometric jaw prior), then scores on the full scans:
   identification of the remaining teeth per FDI position (type 1..8);
 * ``real-missing``: the scans with fewer than 14 teeth, listed with their result.
 
-``--arch DIR_OR_JSON`` numbers with another chain model (e.g. one fitted without a source).
+``--arch DIR_OR_JSON`` numbers with another chain model; ``--hold-out SOURCE ...`` fits, per
+source, the chain model on the train split of the other sources and scores only that source's
+scans (source transfer of the numbering's statistics; the networks stay the bundled ones). ``--turned``: the orientation
+made to return every frame upside down, to count the scans the pipeline turns over (and score them).
 
-    nice .venv/bin/python benchmarks/numbering.py --splits val test [--arch FILE] [--limit N] \\
-        [--plot docs/review_flags.png]
+    nice .venv/bin/python benchmarks/numbering.py --splits val test [--arch FILE | --hold-out SOURCE ...] \\
+        [--limit N] [--plot docs/review_flags.png] [--skip-missing]
 """
 
 from __future__ import annotations
@@ -30,20 +33,23 @@ from pathlib import Path
 import numpy as np
 from rich.progress import track
 
-from toothseg import numbering
+from toothseg import numbering, pipeline
 from toothseg.data import SharedDataset, find_shared_data
 from toothseg.fdi import tooth_type
-from toothseg.mesh import Mesh
 from toothseg.metrics import face_accuracy, tooth_overlaps
-from toothseg.numbering import REVIEW_THRESHOLD, ArchModel, load_arch_model
-from toothseg.pipeline import Segmenter
+from toothseg.numbering import REVIEW_THRESHOLD, ArchModel, fit_arch_model, load_arch_model
+from toothseg.orient import Frame
 from toothseg.simplify import backproject
 
 
-def record(splits: list[str], limit: int | None) -> list[dict]:
-    """Per scan: the item, its full canonical mesh and the numbering's inputs."""
+def record(splits: list[str], limit: int | None, turned: bool = False) -> list[dict]:
+    """Per scan: the item, its full canonical mesh and the numbering's inputs; with ``turned`` the
+    orientation returns every frame upside down (the pipeline must notice and turn it over)."""
     seen: list[tuple] = []
     original = numbering.ArchModel.number
+    frame = pipeline.canonical_frame
+    if turned:
+        pipeline.canonical_frame = lambda m: Frame(np.diag([-1.0, 1.0, -1.0, 1.0]) @ frame(m).matrix, "intraoral")
 
     def spy(self, mesh, inst, type_probs, jaw_prior=None, jaw=None):
         seen.append((mesh, np.asarray(inst).copy(), np.asarray(type_probs), jaw_prior))
@@ -51,14 +57,16 @@ def record(splits: list[str], limit: int | None) -> list[dict]:
 
     numbering.ArchModel.number = spy
     try:
-        seg = Segmenter(refine=False)
+        seg = pipeline.Segmenter(refine=False)
         items = list(SharedDataset(find_shared_data(), split=splits))[:limit]
         out = []
         for item in track(items, description=f"pipeline on {len(items)} scans"):
             res = seg.segment(item.mesh)
-            out.append({"item": item, "full": res.frame.apply(item.mesh), "inputs": seen[-1]})
+            out.append({"item": item, "full": res.frame.apply(item.mesh), "inputs": seen[-1],
+                        "turned": any("occlusal direction reversed" in r for r in res.repairs)})
     finally:
         numbering.ArchModel.number = original
+        pipeline.canonical_frame = frame
     return out
 
 
@@ -167,10 +175,24 @@ def main() -> None:
     ap.add_argument("--arch", type=Path, default=None, help="chain model: a model folder or an arch JSON")
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--plot", type=Path, default=None, help="write the review-flag curve here (PNG)")
+    ap.add_argument("--hold-out", nargs="+", default=[],
+                    help="per source: fit the chain model without it (train split of the others), score only it")
     ap.add_argument("--skip-missing", action="store_true")
+    ap.add_argument("--turned", action="store_true",
+                    help="every frame returned upside down by the orientation: how many the pipeline turns over")
     args = ap.parse_args()
+    runs = record(args.splits, args.limit, args.turned)
+    if args.turned:
+        print(f"turned over by the pipeline: {sum(r['turned'] for r in runs)}/{len(runs)} scans")
+    if args.hold_out:
+        sources = sorted({e.source for e in SharedDataset(find_shared_data()).entries})
+        for held in args.hold_out:
+            others = [s for s in sources if s != held]
+            model = fit_arch_model(find_shared_data(), "train", sources=others)
+            print(f"\n### chain model fitted on the train split of {', '.join(others)}; scored on {held}\n")
+            table_numbering([r for r in runs if r["item"].source == held], model)
+        return
     model = ArchModel.load(args.arch) if args.arch and args.arch.suffix == ".json" else load_arch_model(args.arch)
-    runs = record(args.splits, args.limit)
     rows = table_numbering(runs, model)
     table_review(rows, args.plot)
     table_real_missing(rows)

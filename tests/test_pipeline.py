@@ -117,3 +117,23 @@ def test_demo_writes_everything(tmp_path: Path) -> None:
     # floor was set (the 30k-face `make demo`: 0.9955); 0.97 leaves margin for platform noise
     assert scores["accuracy"] >= 0.97
     assert read_scan(paths[0]).face_labels is None  # the demo's input is a plain, unlabelled scan
+
+
+def test_reversed_occlusal_direction_is_turned_over(monkeypatch):
+    """An orientation that returns the frame upside down (occlusal z reversed): the teeth found sit
+    below the gingiva, the pipeline tries the scan the other way up, keeps that, says so, and labels
+    it as it labels the rightly oriented scan."""
+    import toothseg.pipeline as pipeline
+    from toothseg.metrics import face_accuracy
+    from toothseg.orient import Frame, canonical_frame
+    from toothseg.synth import make_arch
+
+    a = make_arch("lower", n_faces=12000, seed=4)
+    right = pipeline.Segmenter(refine=False).segment(a.mesh)
+    monkeypatch.setattr(pipeline, "canonical_frame",
+                        lambda m: Frame(np.diag([-1.0, 1.0, -1.0, 1.0]) @ canonical_frame(m).matrix, "intraoral"))
+    turned = pipeline.Segmenter(refine=False).segment(a.mesh)
+    assert any("occlusal direction reversed" in r for r in turned.repairs)
+    assert turned.jaw == "lower" and face_accuracy(a.mesh, turned.labels, a.labels) > 0.97
+    assert np.mean(turned.labels == right.labels) > 0.99
+    assert pipeline.crown_lift(turned.frame.apply(a.mesh), turned.labels > 0) > pipeline.MIN_CROWN_LIFT

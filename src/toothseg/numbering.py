@@ -458,15 +458,16 @@ def load_arch_model(model: str | Path | None = None) -> ArchModel:
         return ArchModel.load(f)
 
 
-def fit_arch_model(data: str | Path, split: str = "train", model: ArchModel | None = None) -> ArchModel:
+def fit_arch_model(data: str | Path, split: str = "train", model: ArchModel | None = None,
+                   sources: list[str] | None = None) -> ArchModel:
     """:meth:`ArchModel.fit` on the ground truth of one split of a shared-data folder (each scan in
-    its canonical frame, :func:`toothseg.orient.canonical_frame`)."""
+    its canonical frame, :func:`toothseg.orient.canonical_frame`), optionally of some sources only."""
     from rich.progress import track
 
     from .data import SharedDataset
     from .orient import canonical_frame
 
-    ds = SharedDataset(Path(data), split=split)
+    ds = SharedDataset(Path(data), split=split, source=sources)
     scans = ((canonical_frame(it.mesh).apply(it.mesh), it.labels)
              for it in track(ds, description=f"arch model ({split})", total=len(ds), transient=True))
     return (model or ArchModel()).fit(scans)

@@ -29,7 +29,7 @@ from .simplify import Simplifier, backproject, upsample
 from .teeth import fdi_probabilities
 from .validate import check_scan
 
-__all__ = ["Segmentation", "Segmenter", "segment_file"]
+__all__ = ["Segmentation", "Segmenter", "segment_file", "crown_lift", "MIN_CROWN_LIFT"]
 
 
 @dataclass
@@ -39,7 +39,7 @@ class Segmentation:
     ``labels`` (F,) FDI per input face (0 = gingiva), ``confidence`` (F,) the probability of each
     face's label, ``jaw``, the canonical ``frame``, ``stages`` (F,) labels after each stage on the
     input faces (``cnn``, ``graphcut``, ``sticky``, ``refined``), ``timings`` in seconds and the
-    input ``repairs`` made by :func:`toothseg.validate.check_scan`. From the numbering
+    ``repairs``: those of :func:`toothseg.validate.check_scan` and a turned-over frame. From the numbering
     (:class:`toothseg.numbering.ArchModel`): ``jaw_probability``, ``tooth_confidence`` (FDI → the
     posterior of its number), ``scan_confidence`` (the probability of the whole numbering, jaw
     included) and ``needs_review``.
@@ -133,7 +133,7 @@ class Segmenter:
         seg = self._segment(checked.mesh, jaw, progress)
         return replace(
             seg, labels=checked.to_input(seg.labels), confidence=checked.to_input(seg.confidence),
-            stages={k: checked.to_input(v) for k, v in seg.stages.items()}, repairs=checked.repairs,
+            stages={k: checked.to_input(v) for k, v in seg.stages.items()}, repairs=checked.repairs + seg.repairs,
         )
 
     def _segment(self, mesh: Mesh, jaw: str | None, progress: Callable[[str], None] | None) -> Segmentation:
@@ -151,20 +151,20 @@ class Segmenter:
         given = resolve_jaw(full, jaw) if jaw not in ("auto", None) else None
         p_upper = 1.0 if given == "upper" else 0.0 if given else JawDetector().proba_upper(full)
 
-        step("simplify")
-        simplifier = Simplifier(mode=self.simplify_mode, target_faces=self.target_faces)
-        work = upsample(full, simplifier.target(full.n_faces) // 2)  # a coarse scan: up to the working resolution
-        small = work
-        if work.n_faces > simplifier.target(work.n_faces):
-            codes = rough_regions(work).codes if self.simplify_mode == "boundary" else None
-            small = simplifier.simplify(work, codes)
+        small, p_teeth, p_type = self._networks(full, step)
+        notes: tuple[str, ...] = ()
+        lift = crown_lift(small, p_teeth[:, 1])
+        if lift < MIN_CROWN_LIFT:  # the frame's occlusal direction may be reversed: try the other way up
+            turned = Frame(_TURN @ frame.matrix, frame.mode)
+            t_full = turned.apply(mesh)
+            t_small, t_teeth, t_type = self._networks(t_full, step)
+            t_lift = crown_lift(t_small, t_teeth[:, 1])
+            if t_lift > lift:
+                notes = (f"occlusal direction reversed by the orientation and turned over (the teeth sit "
+                         f"{t_lift:.1f} mm above the gingiva that way, {lift:.1f} mm the first way)",)
+                frame, full, small, p_teeth, p_type = turned, t_full, t_small, t_teeth, t_type
+                p_upper = 1.0 if given == "upper" else 0.0 if given else JawDetector().proba_upper(full)
         simplified = small is not full  # then labels return to the input's faces by back-projection
-
-        step("features")
-        feats = compute_features(small)
-
-        step("networks")
-        p_teeth, p_type = predict_proba(self._bundle(), small, feats, self.min_tooth_prob)
 
         step("graphcut")
         teeth = LabelOptimizer(lam=self.lam_teeth).fit_predict(small, p_teeth) == 1
@@ -193,9 +193,42 @@ class Segmenter:
         conf = probs_full[np.arange(full.n_faces), np.searchsorted(classes, labels).clip(0, len(classes) - 1)]
         step("done")
         timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
-        return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings,
+        return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings, notes,
                             jaw_probability=num.p_jaw, scan_confidence=num.confidence, needs_review=num.needs_review,
                             tooth_confidence=num.per_fdi())
+
+    def _networks(self, full: Mesh, step: Callable[[str], None]) -> tuple[Mesh, np.ndarray, np.ndarray]:
+        """Simplify (Section 4.1), features (4.2), networks (4.3) on a canonical-frame mesh: the
+        networks' mesh and its teeth/gingiva (F, 2) and tooth-type (F, 8) probabilities."""
+        step("simplify")
+        simplifier = Simplifier(mode=self.simplify_mode, target_faces=self.target_faces)
+        work = upsample(full, simplifier.target(full.n_faces) // 2)  # a coarse scan: up to the working resolution
+        small = work
+        if work.n_faces > simplifier.target(work.n_faces):
+            codes = rough_regions(work).codes if self.simplify_mode == "boundary" else None
+            small = simplifier.simplify(work, codes)
+        step("features")
+        feats = compute_features(small)
+        step("networks")
+        p_teeth, p_type = predict_proba(self._bundle(), small, feats, self.min_tooth_prob)
+        return small, p_teeth, p_type
+
+
+#: a frame whose teeth sit less than this (mm) above its gingiva (:func:`crown_lift`) is tried the
+#: other way up; on the 72 shared val + test scans the least lift is 4.0 mm (docs/RESULTS.md)
+MIN_CROWN_LIFT = 1.0
+_TURN = np.diag([-1.0, 1.0, -1.0, 1.0])  # half a turn about the canonical y axis: occlusal reversed
+
+
+def crown_lift(mesh: Mesh, p_tooth: np.ndarray) -> float:
+    """Area-weighted mean height (z) of the faces more likely tooth than gingiva, minus that of the
+    others (mm): crowns point occlusally, so this is positive in a right canonical frame (−inf
+    when either set is empty)."""
+    t = np.asarray(p_tooth) > 0.5
+    a, z = mesh.face_areas, mesh.face_centroids[:, 2]
+    if t.all() or not t.any():
+        return -np.inf
+    return float(np.average(z[t], weights=a[t]) - np.average(z[~t], weights=a[~t]))
 
 
 def segment_file(
