@@ -287,6 +287,77 @@ def test_challenge_metrics_perfect_prediction() -> None:
                  "tsa_instance_f1": 1.0, "tir_all_gt": 1.0}
 
 
+# The two cases below are the committed check that `challenge_metrics` computes what the challenge
+# computed. Expected values are worked out by hand from the formulas of the challenge's published
+# evaluation script (abenhamadou/3DTeethSeg22_challenge, evaluation/evaluation.py, commit fd3bbdba,
+# the code that ranked the entries), per jaw, on vertex labels:
+#   centroid c = mean of the tooth's vertices; size s = sqrt(sum_i (c - p_i)^2), per axis (GT only);
+#   pairs = Hungarian assignment on the GT-to-predicted centroid distances, no distance limit;
+#   TLA = mean over GT teeth of ||(c_gt - c_pred) / s|| if paired, else 5 ||s||; scored as exp(-TLA);
+#   TSA = f1_score(gt != 0, pred != 0, average="micro") = binary vertex accuracy;
+#   TIR = #(pairs with ||(c_gt - c_pred) / s|| < 0.5 and the same label) / #pairs;
+#   score = (TSA + exp(-TLA) + TIR) / 3.
+# The challenge's prose (3dteethseg.grand-challenge.org/Evaluation and the script's docstrings)
+# describes TSA as the mean F1 over tooth instances, TIR over all GT teeth and the pairing as "the
+# closest" centroid; the script does otherwise, as above. `tsa_instance_f1` and `tir_all_gt` are the
+# prose's versions (TIR with the GT tooth's bounding-box extent as its size). Tetra corners are
+# centre + (±1, ±1, ±1): s = sqrt(4 · 1) = 2 on every axis, extent 2.
+
+
+def test_challenge_metrics_by_hand_merged_and_spurious_teeth() -> None:
+    # parts (4 vertices each): gingiva G (0,0,-20); GT teeth A = 11 (0,0,0), B = 12 (10,0,0),
+    # C = 13 (20,0,0); gingiva S (20,30,0), buccal of C
+    m, part = _solids([(TETRA, TETRA_F, (0, 0, -20)), (TETRA, TETRA_F, (0, 0, 0)), (TETRA, TETRA_F, (10, 0, 0)),
+                       (TETRA, TETRA_F, (20, 0, 0)), (TETRA, TETRA_F, (20, 30, 0))])
+    gt = np.array([0, 11, 12, 13, 0])[part]
+    pred = np.array([0, 11, 11, 13, 14])[part]  # A and B merged as 11; C right; S a spurious 14
+    r = challenge_metrics(m, pred, gt)
+    # TSA: S's 4 of the 20 vertices wrong -> 16/20 (the tooth-class F1 would be 2·12 / (2·12 + 4) = 6/7)
+    assert r["tsa"] == pytest.approx(0.8, abs=1e-12)
+    # predicted centroids P11 (5,0,0), P13 (20,0,0), P14 (20,30,0); distances (rows A, B, C):
+    #   A: 5, 20, sqrt(1300) = 36.06   B: 5, 10, sqrt(1000) = 31.62   C: 15, 0, 30
+    # assignments: A-P11 B-P14 C-P13 = 36.62 (the least), A-P14 B-P11 C-P13 = 41.06, A-P11 B-P13 C-P14 = 45, ...
+    # so B is paired with the spurious tooth although P11 is its closest centroid.
+    # TLA terms: A ||(-5,0,0)/2|| = 2.5; B ||(-10,-30,0)/2|| = sqrt(250); C 0
+    tla = (2.5 + math.sqrt(250.0) + 0.0) / 3  # = 6.103796100280633
+    assert tla == pytest.approx(6.103796100280633, abs=1e-12)
+    assert r["tla"] == pytest.approx(tla, abs=1e-12)
+    assert r["tla_score"] == pytest.approx(math.exp(-6.103796100280633), rel=1e-12)
+    # TIR: 3 pairs, only C-P13 within 0.5 and labelled alike -> 1/3
+    assert r["tir"] == pytest.approx(1 / 3, abs=1e-12)
+    assert r["challenge_score"] == pytest.approx((0.8 + math.exp(-tla) + 1 / 3) / 3, rel=1e-12)
+    # prose versions: F1 per GT tooth with its pair: A 2·4/(4+8) = 2/3, B 0, C 1 -> 5/9;
+    # TIR over the 3 GT teeth with extent 2: A 5/2 and B no, C yes -> 1/3
+    assert r["tsa_instance_f1"] == pytest.approx(5 / 9, abs=1e-12)
+    assert r["tir_all_gt"] == pytest.approx(1 / 3, abs=1e-12)
+
+
+def test_challenge_metrics_by_hand_size_is_per_axis() -> None:
+    # GT teeth A = 11 at (0,0,0) and B = 12 at (20,0,0), each an octahedron stretched along x:
+    # vertices (±4,0,0), (0,±1,0), (0,0,±1): s = (sqrt(32), sqrt(2), sqrt(2)) = (4√2, √2, √2),
+    # extent (8, 2, 2). Gingiva tetras GA at (3,0,0) and GB at (20,3,0) are predicted as part of A
+    # and of B: each predicted centroid moves by 4·3/10 = 1.2 mm, along x for A, along y for B.
+    o = OCTA * np.array([4.0, 1.0, 1.0])
+    m, part = _solids([(o, OCTA_F, (0, 0, 0)), (o, OCTA_F, (20, 0, 0)),
+                       (TETRA, TETRA_F, (3, 0, 0)), (TETRA, TETRA_F, (20, 3, 0))])
+    gt = np.array([11, 12, 0, 0])[part]
+    pred = np.array([11, 12, 11, 12])[part]
+    r = challenge_metrics(m, pred, gt)
+    # TSA: GA's and GB's 8 of the 20 vertices wrong -> 12/20
+    assert r["tsa"] == pytest.approx(0.6, abs=1e-12)
+    # pairs A-P11 (1.2 mm), B-P12 (1.2 mm); normalised: A 1.2/(4√2) = 0.2121, B 1.2/√2 = 0.8485
+    # TLA = (0.2121 + 0.8485)/2 = 1.2 · (5 / (4√2)) / 2 = 0.75/√2 = 0.5303300858899106
+    assert r["tla"] == pytest.approx(0.75 / math.sqrt(2), abs=1e-12)
+    assert r["tla"] == pytest.approx(0.5303300858899106, abs=1e-12)
+    assert r["tla_score"] == pytest.approx(math.exp(-0.75 / math.sqrt(2)), rel=1e-12)
+    # TIR: the same 1.2 mm passes along x (0.21 < 0.5) and fails along y (0.85) -> 1/2
+    assert r["tir"] == pytest.approx(0.5, abs=1e-12)
+    assert r["challenge_score"] == pytest.approx((0.6 + math.exp(-0.75 / math.sqrt(2)) + 0.5) / 3, rel=1e-12)
+    # prose versions: F1 = 2·6/(6+10) = 0.75 for both; extent: A 1.2/8 = 0.15 yes, B 1.2/2 = 0.6 no
+    assert r["tsa_instance_f1"] == pytest.approx(0.75, abs=1e-12)
+    assert r["tir_all_gt"] == pytest.approx(0.5, abs=1e-12)
+
+
 # --- files and the command line ---------------------------------------------------------------
 
 
