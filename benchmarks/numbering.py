@@ -13,7 +13,8 @@ networks' mesh, the geometric jaw prior), then scores on the full scans:
 * ``missing``: each scan again with one ground-truth tooth removed at the numbering stage
   (its instance(s) made gingiva, the gap left open), every tooth of every scan in turn;
   identification of the remaining teeth per FDI position (type 1..8);
-* ``real-missing``: the scans with fewer than 14 teeth, listed with their result.
+* ``real-missing``: the scans with fewer than 14 teeth, listed with their result;
+* ``--synthetic``: synthetic arches with one tooth missing (every position, both jaws), end to end.
 
 ``--arch DIR_OR_JSON`` numbers with another chain model; ``--hold-out SOURCE ...`` fits, per
 source, the chain model on the train split of the other sources and scores only that source's
@@ -70,10 +71,12 @@ def record(splits: list[str], limit: int | None, turned: bool = False) -> list[d
     return out
 
 
-def score(run: dict, model: ArchModel, inst: np.ndarray | None = None, drop: int | None = None) -> dict:
+def score(run: dict, model: ArchModel, inst: np.ndarray | None = None, drop: int | None = None,
+          no_prior: bool = False) -> dict:
     """Number one recorded scan (optionally with other instances) and score it on the full scan;
-    ``drop``: a ground-truth tooth removed, not counted."""
+    ``drop``: a ground-truth tooth removed, not counted; ``no_prior``: the jaw from the teeth alone."""
     small, rec_inst, probs, prior = run["inputs"]
+    prior = 0.5 if no_prior else prior
     item, full = run["item"], run["full"]
     num = model.number(small, rec_inst if inst is None else inst, probs, jaw_prior=prior)
     labels = backproject(small, full, num.labels) if small.n_faces != full.n_faces else num.labels
@@ -89,11 +92,11 @@ def _ident(rows: list[dict]) -> str:
     return f"{k}/{n} = {k / max(n, 1):.4f} | {np.mean([r['k'] / max(r['n'], 1) for r in rows]):.4f}"
 
 
-def table_numbering(runs: list[dict], model: ArchModel) -> list[dict]:
+def table_numbering(runs: list[dict], model: ArchModel, no_prior: bool = False) -> list[dict]:
     rows = []
     for run in runs:
         it = run["item"]
-        rows.append({"name": it.name, "split": it.split, "source": it.source, **score(run, model)})
+        rows.append({"name": it.name, "split": it.split, "source": it.source, **score(run, model, no_prior=no_prior)})
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["split"], r["source"])].append(r)
@@ -169,6 +172,26 @@ def table_real_missing(rows: list[dict]) -> None:
             print(f"| {r['name']} | {' '.join(map(str, e.teeth))} | {r['k']}/{r['n']} |")
 
 
+def table_synthetic(seed: int) -> None:
+    """Synthetic arches (12k faces, no third molars) with one tooth missing, every position, both
+    jaws, segmented end to end with the bundled model (the jaw detected)."""
+    from toothseg.fdi import jaw_labels
+    from toothseg.synth import make_arch
+
+    seg = pipeline.Segmenter()
+    print("\n| synthetic arch, tooth missing | jaw right | identification |\n|---|---|---|")
+    k_all = n_all = 0
+    for jaw in ("upper", "lower"):
+        for fdi in track([f for f in jaw_labels(jaw) if f % 10 != 8], description=f"synthetic {jaw}"):
+            a = make_arch(jaw, n_faces=12000, seed=seed, missing=(fdi,))
+            res = seg.segment(a.mesh)
+            gt = [t for t in tooth_overlaps(a.mesh, res.labels, a.labels).values() if t["in_gt"]]
+            k, n = sum(bool(t["identified"]) for t in gt), len(gt)
+            k_all, n_all = k_all + k, n_all + n
+            print(f"| {jaw} {fdi} | {res.jaw == jaw} | {k}/{n} |")
+    print(f"| all | | {k_all}/{n_all} = {k_all / n_all:.4f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--splits", nargs="+", default=["val", "test"])
@@ -178,9 +201,13 @@ def main() -> None:
     ap.add_argument("--hold-out", nargs="+", default=[],
                     help="per source: fit the chain model without it (train split of the others), score only it")
     ap.add_argument("--skip-missing", action="store_true")
+    ap.add_argument("--synthetic", action="store_true", help="only the synthetic missing-tooth table")
     ap.add_argument("--turned", action="store_true",
                     help="every frame returned upside down by the orientation: how many the pipeline turns over")
     args = ap.parse_args()
+    if args.synthetic:
+        table_synthetic(seed=3)
+        return
     runs = record(args.splits, args.limit, args.turned)
     if args.turned:
         print(f"turned over by the pipeline: {sum(r['turned'] for r in runs)}/{len(runs)} scans")
@@ -191,6 +218,8 @@ def main() -> None:
             model = fit_arch_model(find_shared_data(), "train", sources=others)
             print(f"\n### chain model fitted on the train split of {', '.join(others)}; scored on {held}\n")
             table_numbering([r for r in runs if r["item"].source == held], model)
+            print("\nthe same, the jaw from the teeth alone (no geometric prior):")
+            table_numbering([r for r in runs if r["item"].source == held], model, no_prior=True)
         return
     model = ArchModel.load(args.arch) if args.arch and args.arch.suffix == ".json" else load_arch_model(args.arch)
     rows = table_numbering(runs, model)
