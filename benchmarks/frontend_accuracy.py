@@ -1,14 +1,16 @@
 """Front-end accuracy on the shared scans: canonical frame, jaw detection, rough regions.
 
-Run: ``nice .venv/bin/python benchmarks/frontend_accuracy.py [--poses 3] [--fit-jaw]``
-(reads ``../shared/data``; about 3 minutes on 2 cores).
+Run: ``nice .venv/bin/python benchmarks/frontend_accuracy.py [--poses 3] [--fit-jaw] [--splits val test]``
+(reads ``../shared/data``; about 3 minutes on 2 cores for every scan; ``--splits`` keeps only the
+manifest's scans of those splits, for the whole run or for ``--sweep``).
 
 * Orientation: every scan is moved by ``--poses`` seeded random rigid motions (rotation uniform on
   SO(3), translation up to ±100 mm); the frame found must put the patient's left teeth at
   ``x · left_sign(jaw) > 0`` (2x at +x on upper jaws, 4x at +x on lower jaws: see
   :mod:`toothseg.orient` on handedness), the incisors (types 1–2) anterior of the molars (types 6–8)
   and the crowns above the gingiva. Labels are used only to check, never by the algorithm.
-* Jaw: the bundled :class:`JawDetector` on every scan (the scan's own jaw is never read by it);
+* Jaw: the bundled :class:`JawDetector` on every scan (the scan's own jaw is never read by it),
+  also counted per split (it was fitted on the train split, so val and test are held out);
   with ``--fit-jaw`` also a fit on the manifest's train split only (its coefficients are the
   bundled defaults), scored on train (in-sample), val and test (held out), per source, and
   leave-one-patient-out refits over all scans. Features are taken in the canonical frame.
@@ -103,12 +105,21 @@ def main() -> None:
                     help="fit the jaw detector on the train split (val/test held out); leave-one-patient-out refits")
     ap.add_argument("--sweep", action="store_true",
                     help="only the regions grid: threshold x lambda, mean / 5th percentile / min agreement")
+    ap.add_argument("--splits", nargs="+", metavar="SPLIT",
+                    help="only the manifest's scans of these splits (e.g. val test: the held-out ones)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     root = find_shared_data()
     if root is None:
         raise SystemExit("../shared/data not present")
     entries = read_manifest(root)
+    if args.splits:
+        entries = [e for e in entries if e.split in args.splits]
+        if not entries:
+            raise SystemExit(f"no scans in the splits {args.splits}")
+    if args.fit_jaw and not any(e.split == "train" for e in entries):
+        raise SystemExit("--fit-jaw needs the train split")
+    print(f"splits: {' '.join(sorted({e.split for e in entries}))} ({len(entries)} scans)")
     if args.sweep:
         return _sweep(root, entries)
     rng = np.random.default_rng(args.seed)
@@ -164,6 +175,12 @@ def main() -> None:
     for jaw in ("upper", "lower"):
         k = jaws_a == jaw
         print(f"  {jaw}: {(det_a[k] == jaw).sum()}/{k.sum()}")
+    split_a, source_a = np.array([e.split for e in entries]), np.array([e.source for e in entries])
+    for split in sorted(set(split_a)):
+        k = split_a == split
+        per_source = ", ".join(f"{s} {(det_a[k & (source_a == s)] == jaws_a[k & (source_a == s)]).sum()}/"
+                               f"{(k & (source_a == s)).sum()}" for s in np.unique(source_a[k]))
+        print(f"  {split}: {(det_a[k] == jaws_a[k]).sum()}/{k.sum()} [{per_source}]")
     if args.fit_jaw:
         fa, pa = np.array(feats), np.array(patients)
         splits, sources = np.array([e.split for e in entries]), np.array([e.source for e in entries])
@@ -193,6 +210,7 @@ def main() -> None:
         lopo_wrong = [entries[i].file for i in np.flatnonzero(out != jaws_a)]
         print(f"jaw, leave-one-patient-out refits: {(out == jaws_a).sum()}/{n} "
               f"({100 * (out == jaws_a).mean():.2f} %); wrong: {lopo_wrong or 'none'}")
+    print(f"regions over the splits {' '.join(sorted(set(split_a)))}:")
     for name, ag in (("defaults (lam=3 @16k, threshold 0.75)", agree_default), ("paper (lam=100, threshold 0.5)", agree_paper)):
         a = np.array(ag)
         print(f"regions {name}: teeth/gingiva area agreement mean {a.mean():.3f}, median {np.median(a):.3f}, "
