@@ -22,12 +22,13 @@ scans (source transfer of the numbering's statistics; the networks stay the bund
 made to return every frame upside down, to count the scans the pipeline turns over (and score them).
 
     nice .venv/bin/python benchmarks/numbering.py --splits val test [--arch FILE | --hold-out SOURCE ...] \\
-        [--limit N] [--plot docs/review_flags.png] [--skip-missing]
+        [--limit N] [--plot docs/review_flags.png] [--skip-missing] [--cache RUNS.pkl]
 """
 
 from __future__ import annotations
 
 import argparse
+import pickle
 from collections import defaultdict
 from pathlib import Path
 
@@ -84,7 +85,8 @@ def score(run: dict, model: ArchModel, inst: np.ndarray | None = None, drop: int
     teeth = [t for t in tooth_overlaps(full, labels, gt).values() if t["in_gt"]]
     ok = [bool(t["identified"]) for t in teeth]
     return {"acc": face_accuracy(full, labels, gt), "n": len(ok), "k": sum(ok), "jaw_ok": num.jaw == item.jaw,
-            "conf": num.confidence, "review": num.needs_review}
+            "conf": num.confidence, "review": num.needs_review,
+            "numbering_error": num.jaw != item.jaw or any(t["error"] == "number" for t in teeth)}
 
 
 def _ident(rows: list[dict]) -> str:
@@ -113,34 +115,44 @@ def table_numbering(runs: list[dict], model: ArchModel, no_prior: bool = False) 
 
 
 def table_review(rows: list[dict], plot: Path | None) -> None:
-    err = np.array([r["k"] < r["n"] or not r["jaw_ok"] for r in rows])
+    """Flags against errors: a scan has an error when a ground-truth tooth is not identified (or the
+    jaw is wrong), a numbering error when a tooth is outlined right but numbered wrong (or the jaw)."""
     conf = np.array([r["conf"] for r in rows])
-    ths = np.r_[0.0, np.unique(conf), 1.0 + 1e-9]
-    tpr = np.array([(conf[err] < t).mean() if err.any() else np.nan for t in ths])
-    fpr = np.array([(conf[~err] < t).mean() for t in ths])
-    flag = conf < REVIEW_THRESHOLD
-    print(f"\nreview flags at REVIEW_THRESHOLD = {REVIEW_THRESHOLD}: scans with an error flagged "
-          f"{(flag & err).sum()}/{err.sum()}, correct scans flagged {(flag & ~err).sum()}/{(~err).sum()}")
-    print("| threshold | errors flagged | correct flagged |\n|---|---|---|")
-    for t in (0.1, 0.3, 0.5, 0.7, 0.9, 0.95, 0.99):
-        print(f"| {t} | {(conf[err] < t).sum()}/{err.sum()} | {(conf[~err] < t).sum()}/{(~err).sum()} |")
+    kinds = {"any error": np.array([r["k"] < r["n"] or not r["jaw_ok"] for r in rows]),
+             "numbering error": np.array([r["numbering_error"] for r in rows])}
+    for split in ("val", "test", None):
+        sel = np.array([split is None or r["split"] == split for r in rows])
+        flag = conf[sel] < REVIEW_THRESHOLD
+        line = "; ".join(f"{name}: {(flag & e[sel]).sum()}/{e[sel].sum()} flagged, the others "
+                         f"{(flag & ~e[sel]).sum()}/{(~e[sel]).sum()}" for name, e in kinds.items())
+        print(f"\nreview flags at REVIEW_THRESHOLD = {REVIEW_THRESHOLD}, {split or 'val + test'}: {line}")
+    print("\n| threshold | scans with an error flagged | correct scans flagged | with a numbering error flagged | "
+          "without one flagged |\n|---|---|---|---|---|")
+    err, num = kinds["any error"], kinds["numbering error"]
+    for t in (0.5, 0.7, 0.9, 0.95, 0.99, 0.995, 0.999):
+        print(f"| {t} | {(conf[err] < t).sum()}/{err.sum()} | {(conf[~err] < t).sum()}/{(~err).sum()} | "
+              f"{(conf[num] < t).sum()}/{num.sum()} | {(conf[~num] < t).sum()}/{(~num).sum()} |")
     if plot is not None:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(4.5, 4))
-        ax.step(fpr, tpr, where="post")
-        i = int(np.searchsorted(ths, REVIEW_THRESHOLD))
-        ax.plot(fpr[i], tpr[i], "o", label=f"threshold {REVIEW_THRESHOLD}")
-        ax.set_xlabel("correct scans flagged")
-        ax.set_ylabel("scans with a numbering error flagged")
-        ax.set_title(f"review flags ({len(rows)} scans, {err.sum()} with an error)", fontsize=9)
-        ax.legend(loc="lower right")
+        fig, ax = plt.subplots(figsize=(4.8, 4))
+        ths = np.r_[0.0, np.unique(conf), 1.0 + 1e-9]
+        for name, e in kinds.items():
+            tpr = [(conf[e] < t).mean() for t in ths]
+            fpr = [(conf[~e] < t).mean() for t in ths]
+            ax.step(fpr, tpr, where="post", label=f"{name} ({e.sum()} scans)")
+            ax.plot((conf[~e] < REVIEW_THRESHOLD).mean(), (conf[e] < REVIEW_THRESHOLD).mean(), "ko")
+        ax.set_xlabel("scans without the error flagged")
+        ax.set_ylabel("scans with the error flagged")
+        ax.set_title(f"review flags, {len(rows)} val + test scans (dot: threshold {REVIEW_THRESHOLD})", fontsize=9)
+        ax.legend(loc="lower right", fontsize=8)
         fig.tight_layout()
-        fig.savefig(plot, dpi=110)
-        print(f"curve: {plot}")
+        from toothseg.render import save_png
+
+        print(f"curve: {save_png(fig, plot)}")
 
 
 def table_missing(runs: list[dict], model: ArchModel) -> None:
@@ -201,6 +213,8 @@ def main() -> None:
     ap.add_argument("--hold-out", nargs="+", default=[],
                     help="per source: fit the chain model without it (train split of the others), score only it")
     ap.add_argument("--skip-missing", action="store_true")
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="pickle of the recorded runs: written if missing, read if there (same splits and options)")
     ap.add_argument("--synthetic", action="store_true", help="only the synthetic missing-tooth table")
     ap.add_argument("--turned", action="store_true",
                     help="every frame returned upside down by the orientation: how many the pipeline turns over")
@@ -208,7 +222,12 @@ def main() -> None:
     if args.synthetic:
         table_synthetic(seed=3)
         return
-    runs = record(args.splits, args.limit, args.turned)
+    if args.cache is not None and args.cache.is_file():
+        runs = pickle.loads(args.cache.read_bytes())
+    else:
+        runs = record(args.splits, args.limit, args.turned)
+        if args.cache is not None:
+            args.cache.write_bytes(pickle.dumps(runs))
     if args.turned:
         print(f"turned over by the pipeline: {sum(r['turned'] for r in runs)}/{len(runs)} scans")
     if args.hold_out:

@@ -52,8 +52,10 @@ N_POS = 16
 #: tooth type 1..8 of each of the 16 chain positions (−x end first)
 POS_TYPE = np.r_[np.arange(8, 0, -1), np.arange(1, 9)]
 #: a scan whose numbering (jaw and every tooth's number together) has a posterior probability
-#: under this is flagged ``needs_review`` (chosen on val + test: docs/RESULTS.md, "Review flags")
-REVIEW_THRESHOLD = 0.5
+#: under this is flagged ``needs_review``. The model counts its cues as independent, so it is
+#: overconfident: on the 72 shared val + test scans every scan with a numbering error had < 0.995
+#: and 61 of the 64 others more (chosen there, as the issue asks: docs/RESULTS.md, "Review flags")
+REVIEW_THRESHOLD = 0.995
 _MAX_STEP = 5  # learned offset densities for steps of up to 4 skipped teeth; longer ones composed
 #: variance (mm²) added to every learned size covariance: patients differ more than any one source shows
 _SIZE_FLOOR = 0.5
