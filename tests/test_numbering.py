@@ -233,3 +233,19 @@ def test_numbering_on_shared_scans(shared_data):
         fdi = _number(m, g, _type_probs(m, g, seed=6), None, 0.5)
         assert set(np.unique(fdi)) == set(np.unique(g))
         assert np.mean(fdi == g) > 0.98
+
+
+@pytest.mark.parametrize("keep,turn", [((11, 12, 13, 14, 15, 16, 17), 90.0), ((13, 12, 11, 21, 22, 23), 200.0),
+                                       ((41, 42, 43, 44, 45, 46, 47), 30.0)])
+def test_partial_arch_in_a_turned_frame(keep, turn):
+    """A quadrant or an anterior segment (the teeth kept, the rest gingiva), its frame turned in the
+    occlusal plane and moved, as a part's own canonical frame leaves it: numbered from the teeth's
+    types, sizes and offsets, not from a midline at x = 0."""
+    jaw = "upper" if keep[0] < 30 else "lower"
+    a = make_arch(jaw, n_faces=12000, seed=12)
+    g = np.where(np.isin(a.labels, keep), a.labels, 0)
+    t = np.deg2rad(turn)
+    rot = np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
+    m = Mesh(a.mesh.vertices @ rot.T + np.array([7.0, -12.0, 0.0]), a.mesh.faces)
+    fdi = _number(m, g, _type_probs(m, g, seed=7), jaw)
+    assert np.mean(fdi[g > 0] == g[g > 0]) > 0.98

@@ -64,6 +64,12 @@ _SIZE_FLOOR = 0.5
 _SIZE_MODES = 2
 #: spread (mm) of the centroid offset between two pieces of one tooth (a repeated position)
 _REPEAT_MM = 3.0
+#: a chain of at most this many teeth may be a partial arch (a quadrant, a segment): it is also
+#: scored as one (:meth:`ArchModel._partial_chain`), with this prior probability, in this many
+#: in-plane rotations of its frame
+_PARTIAL_MAX_TEETH = 10
+_PARTIAL_PRIOR = 0.2
+_PARTIAL_TURNS = 12
 
 
 def position_fdi(jaw: Jaw) -> np.ndarray:
@@ -96,6 +102,11 @@ class TeethDescriptors:
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    def reversed(self) -> "TeethDescriptors":
+        """The chain read from its other end (the same teeth and places)."""
+        return TeethDescriptors(self.ids[::-1], self.centroid[::-1], self.size[::-1], self.type_prob[::-1],
+                                self.weight[::-1])
 
     def mirrored(self) -> "TeethDescriptors":
         """Left and right swapped: x negated and the chain reversed."""
@@ -316,10 +327,14 @@ class ArchModel:
                 "present": present, "offset_mean": om, "offset_cov": oc}
 
     # ------------------------------------------------------------------ scoring
-    def _arch_grid(self, st: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _arch_grid(self, st: dict[str, np.ndarray], partial: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The arch hypotheses: (G,) scale and (G,) shift (mm) of the mean arch's x, and their
         normalised log-prior: Gaussian, the scale with the spread seen in training, the shift with
-        that or :attr:`shift_sd`, whichever is wider (a user's frame may miss the midline more)."""
+        that or :attr:`shift_sd`, whichever is wider (a user's frame may miss the midline more);
+        for a ``partial`` arch (its frame centred on the part scanned) any shift within ±30 mm."""
+        if partial:
+            b = np.arange(-30.0, 30.01, 2.0)
+            return np.ones_like(b), b, np.full(len(b), -np.log(len(b)))
         sd_scale, sd_shift = st["arch_sd"]
         a, b = np.meshgrid(1.0 + 2.0 * sd_scale * np.linspace(-1, 1, 5), np.arange(-9.0, 9.01, 1.0), indexing="ij")
         a, b = a.ravel(), b.ravel()
@@ -361,21 +376,22 @@ class ArchModel:
         out[:, diag, diag] = self.repeat + _robust(near, self.outlier, np.log(1.0 / 1600.0))[:, None]
         return out
 
-    def _ends(self, st: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(16,) log-prior of the first and of the last position: the positions outside absent."""
-        lq = np.log1p(-st["present"]) * self.end_weight
+    def _ends(self, st: dict[str, np.ndarray], partial: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(16,) log-prior of the first and of the last position: the positions outside absent
+        (free on a ``partial`` arch: they were not scanned)."""
+        lq = np.log1p(-st["present"]) * (0.0 if partial else self.end_weight)
         cum = np.r_[0.0, np.cumsum(lq)]
         return cum[:-1], cum[-1] - cum[1:]
 
-    def _chain(self, d: TeethDescriptors, jaw: Jaw) -> tuple[np.ndarray, float, np.ndarray, float]:
+    def _chain(self, d: TeethDescriptors, jaw: Jaw, partial: bool = False) -> tuple[np.ndarray, float, np.ndarray, float]:
         """Viterbi positions (K,), the log-probability of them with the observations, the
         forward–backward posteriors (K, 16) and the log-evidence, the arch hypotheses
         (:meth:`_arch_grid`) summed out (the Viterbi path is that of the best hypothesis)."""
         st = self.stats_[jaw]
-        scale, shift, lp = self._arch_grid(st)
+        scale, shift, lp = self._arch_grid(st, partial)
         em = self._emissions(d, st, scale, shift)  # (G, K, 16)
         tr = self._transitions(d, st)
-        start, end = self._ends(st)
+        start, end = self._ends(st, partial)
         k, g = len(d), len(scale)
         v = lp[:, None] + start + em[:, 0]
         fw = [v.copy()]
@@ -401,6 +417,40 @@ class ArchModel:
         joint = lp + start[path[0]] + em[:, np.arange(k), path].sum(1) + steps + end[path[-1]]
         return path, float(logsumexp(joint)), post, log_z
 
+    def _partial_chain(self, d: TeethDescriptors, jaw: Jaw) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """:meth:`_chain` of a partial arch, whose canonical frame says little about where the part
+        lies on the arch: every in-plane rotation (:data:`_PARTIAL_TURNS`) and both chain directions,
+        equally likely a priori, summed out; the path of the best one."""
+        runs = []
+        for angle in np.arange(_PARTIAL_TURNS) * 2 * np.pi / _PARTIAL_TURNS:
+            c, si = np.cos(angle), np.sin(angle)
+            cent = d.centroid @ np.array([[c, si, 0.0], [-si, c, 0.0], [0.0, 0.0, 1.0]])
+            turned = TeethDescriptors(d.ids, cent, d.size, d.type_prob, d.weight)
+            path, joint, post, log_z = self._chain(turned, jaw, partial=True)
+            runs.append((path, joint, post, log_z))
+            path, joint, post, log_z = self._chain(turned.reversed(), jaw, partial=True)
+            runs.append((path[::-1], joint, post[::-1], log_z))
+        n = np.log(len(runs))
+        log_zs = np.array([r[3] for r in runs]) - n
+        log_z = float(logsumexp(log_zs))
+        best = max(range(len(runs)), key=lambda i: runs[i][1])
+        post = sum(np.exp(z - log_z) * r[2] for z, r in zip(log_zs, runs))
+        return runs[best][0], runs[best][1] - n, post, log_z
+
+    def _score(self, d: TeethDescriptors, jaw: Jaw) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """:meth:`_chain` of a whole arch or, for at most :data:`_PARTIAL_MAX_TEETH` teeth, of a
+        whole or a partial arch (prior :data:`_PARTIAL_PRIOR`), whichever the evidence favours;
+        the evidence sums both."""
+        full = self._chain(d, jaw)
+        if len(d) > _PARTIAL_MAX_TEETH:
+            return full
+        part = self._partial_chain(d, jaw)
+        lf, lp = np.log1p(-_PARTIAL_PRIOR), np.log(_PARTIAL_PRIOR)
+        log_z = float(np.logaddexp(lf + full[3], lp + part[3]))
+        w = np.exp(lp + part[3] - log_z)
+        path, joint = (part[0], lp + part[1]) if lp + part[1] > lf + full[1] else (full[0], lf + full[1])
+        return path, joint, (1 - w) * full[2] + w * part[2], log_z
+
     def number(self, mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray,
                jaw_prior: float | None = None, jaw: Jaw | None = None) -> Numbering:
         """Number the instances ``inst`` (F,) of a canonical-frame mesh from (F, 8) type
@@ -412,7 +462,7 @@ class ArchModel:
             return Numbering(np.zeros(mesh.n_faces, np.int64), j, 1.0, np.zeros(0, np.int64), np.zeros(0), 1.0, False)
         jaws = (jaw,) if jaw is not None else JAWS
         pu = 0.5 if jaw_prior is None else float(np.clip(jaw_prior, 1e-6, 1 - 1e-6))
-        res = {j: self._chain(d, j) for j in jaws}
+        res = {j: self._score(d, j) for j in jaws}
         log_post = {j: res[j][3] + np.log(pu if j == "upper" else 1 - pu) for j in jaws}
         norm = logsumexp(list(log_post.values()))
         best = max(jaws, key=lambda j: log_post[j])
