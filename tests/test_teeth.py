@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toothseg.fdi import is_left, mirror, tooth_type
+from toothseg.fdi import tooth_type
 from toothseg.mesh import Mesh
-from toothseg.orient import left_sign
 from toothseg.simnet import simulate_probabilities
 from toothseg.synth import make_arch
 from toothseg.teeth import (

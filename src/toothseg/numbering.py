@@ -35,14 +35,15 @@ import numpy as np
 from scipy.special import logsumexp
 
 from .errors import reading
+from .fdi import JAWS, Jaw, fdi_from, jaw_of, left_sign
 from .io.atomic import atomic_path
-from .fdi import JAWS, Jaw, fdi_from, jaw_of, left_sign, tooth_type
 from .mesh import Mesh
 from .nets.predict import BUNDLED, default_model_dir
 from .teeth import segment_instances
 
 __all__ = [
-    "ARCH_FILE", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE", "REVIEW_THRESHOLD", "position_fdi", "fdi_position", "TeethDescriptors",
+    "ARCH_FILE", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE", "REVIEW_THRESHOLD",
+    "position_fdi", "fdi_position", "TeethDescriptors",
     "arch_parameter", "describe_teeth", "Numbering", "ArchModel",
 ]
 
@@ -383,7 +384,8 @@ class ArchModel:
         cum = np.r_[0.0, np.cumsum(lq)]
         return cum[:-1], cum[-1] - cum[1:]
 
-    def _chain(self, d: TeethDescriptors, jaw: Jaw, partial: bool = False) -> tuple[np.ndarray, float, np.ndarray, float]:
+    def _chain(self, d: TeethDescriptors, jaw: Jaw,
+               partial: bool = False) -> tuple[np.ndarray, float, np.ndarray, float]:
         """Viterbi positions (K,), the log-probability of them with the observations, the
         forward–backward posteriors (K, 16) and the log-evidence, the arch hypotheses
         (:meth:`_arch_grid`) summed out (the Viterbi path is that of the best hypothesis)."""

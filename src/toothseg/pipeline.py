@@ -69,7 +69,8 @@ class Segmentation:
         found = set(self.teeth)
         return {"needs_review": self.needs_review, "confidence": round(self.scan_confidence, 4),
                 "jaw_probability": round(self.jaw_probability, 4),
-                "tooth_confidence": {str(k): round(v, 4) for k, v in sorted(self.tooth_confidence.items()) if k in found}}
+                "tooth_confidence": {str(k): round(v, 4) for k, v in sorted(self.tooth_confidence.items())
+                                     if k in found}}
 
 
 class Segmenter:
