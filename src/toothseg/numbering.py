@@ -275,8 +275,8 @@ class ArchModel:
         size = np.concatenate([d.size for _, d in chains])
         x = np.concatenate([d.centroid[:, 0] for _, d in chains])
         types = POS_TYPE[pos]
-        pooled = np.cov((size - np.array([size[types == t].mean(0) if (types == t).any() else np.zeros(4)
-                                           for t in types])).T) + 1e-3 * np.eye(4)
+        type_mean = np.array([size[types == t].mean(0) if (types == t).any() else np.zeros(4) for t in range(9)])
+        pooled = np.cov((size - type_mean[types]).T) + 1e-3 * np.eye(4)  # within-type covariance
         size_w = np.full((9, _SIZE_MODES), 1.0 / _SIZE_MODES)
         size_mean = np.zeros((9, _SIZE_MODES, 4))
         size_cov = np.tile(pooled + _SIZE_FLOOR * np.eye(4), (9, _SIZE_MODES, 1, 1))
@@ -512,8 +512,7 @@ def load_arch_model(model: str | Path | None = None) -> ArchModel:
         return ArchModel.load(f)
 
 
-def fit_arch_model(data: str | Path, split: str = "train", model: ArchModel | None = None,
-                   sources: list[str] | None = None) -> ArchModel:
+def fit_arch_model(data: str | Path, split: str = "train", sources: list[str] | None = None) -> ArchModel:
     """:meth:`ArchModel.fit` on the ground truth of one split of a shared-data folder (each scan in
     its canonical frame, :func:`toothseg.orient.canonical_frame`), optionally of some sources only."""
     from rich.progress import track
@@ -524,7 +523,7 @@ def fit_arch_model(data: str | Path, split: str = "train", model: ArchModel | No
     ds = SharedDataset(Path(data), split=split, source=sources)
     scans = ((canonical_frame(it.mesh).apply(it.mesh), it.labels)
              for it in track(ds, description=f"arch model ({split})", total=len(ds), transient=True))
-    return (model or ArchModel()).fit(scans)
+    return ArchModel().fit(scans)
 
 
 def number_teeth(model: ArchModel, mesh: Mesh, type_labels: np.ndarray, type_probs: np.ndarray,

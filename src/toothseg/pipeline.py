@@ -150,7 +150,7 @@ class Segmenter:
         frame = canonical_frame(mesh)
         full = frame.apply(mesh)
         given = resolve_jaw(full, jaw) if jaw not in ("auto", None) else None
-        p_upper = 1.0 if given == "upper" else 0.0 if given else JawDetector().proba_upper(full)
+        p_upper = _upper_prior(full, given)
 
         small, p_teeth, p_type = self._networks(full, step)
         notes: tuple[str, ...] = ()
@@ -164,7 +164,7 @@ class Segmenter:
                 notes = (f"occlusal direction reversed by the orientation and turned over (the teeth sit "
                          f"{t_lift:.1f} mm above the gingiva that way, {lift:.1f} mm the first way)",)
                 frame, full, small, p_teeth, p_type = turned, t_full, t_small, t_teeth, t_type
-                p_upper = 1.0 if given == "upper" else 0.0 if given else JawDetector().proba_upper(full)
+                p_upper = _upper_prior(full, given)
         simplified = small is not full  # then labels return to the input's faces by back-projection
 
         step("graphcut")
@@ -219,6 +219,11 @@ class Segmenter:
 #: other way up; on the 72 shared val + test scans the least lift is 4.0 mm (docs/RESULTS.md)
 MIN_CROWN_LIFT = 1.0
 _TURN = np.diag([-1.0, 1.0, -1.0, 1.0])  # half a turn about the canonical y axis: occlusal reversed
+
+
+def _upper_prior(mesh: Mesh, given: str | None) -> float:
+    """P(upper) for the numbering: 1 or 0 for a jaw the user gave, else the geometric detector's."""
+    return 1.0 if given == "upper" else 0.0 if given else JawDetector().proba_upper(mesh)
 
 
 def crown_lift(mesh: Mesh, p_tooth: np.ndarray) -> float:
