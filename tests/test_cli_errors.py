@@ -105,6 +105,8 @@ CASES = [
      "--epochs: must be at least 1"),
     ("train: --faces-per-scan 0", ["train", "--data", "{no_train}", "--out", "{out}/m", "--faces-per-scan", "0"],
      "--faces-per-scan: must be at least 1"),
+    ("train: unknown source", ["train", "--data", "{no_train}", "--out", "{out}/m", "--sources", "lab9"],
+     "{no_train}/manifest.csv: no scans of source lab9 in the train split"),
     ("train: unknown variant", ["train", "--data", "{no_train}", "--out", "{out}/m", "--variant", "x"], "'x'"),
     ("train: --data missing", ["train", "--out", "{out}/m"], "--data"),
     ("train: --out is a file", ["train", "--data", "{no_train}", "--out", "{file}"], "{file}"),

@@ -89,6 +89,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="feature cache folder (default: $TOOTHSEG_FEATURE_CACHE, else ~/.cache/toothseg/features)")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoints in --out")
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--sources", nargs="+", default=None, metavar="SOURCE",
+                   help="train and select on these manifest sources only (default: all; the source-transfer "
+                        "protocol leaves one out)")
     t.set_defaults(func=_cmd_train)
 
     # --- features -------------------------------------------------------------
@@ -280,12 +283,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
             "--faces-per-scan", str(args.faces_per_scan), "--seed", str(args.seed)]
     opts += ["--epochs", str(args.epochs)] if args.epochs is not None else []
     opts += ["--cache", str(args.cache)] if args.cache is not None else []
+    opts += ["--sources", *args.sources] if args.sources is not None else []
     command = "toothseg train " + shlex.join(opts)
     train_variant(
         args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
         faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
+        sources=args.sources,
     )
-    fit_arch_model(args.data).save(args.out / ARCH_FILE)  # the numbering's statistics, same train split
+    fit_arch_model(args.data, sources=args.sources).save(args.out / ARCH_FILE)  # the numbering's statistics, same scans
     print(args.out)
     return 0
 

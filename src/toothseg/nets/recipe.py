@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,20 +73,22 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "toothseg" / "features"
 
 
-def _canonical_items(root: Path, split: str):
-    for item in SharedDataset(root, split=split):
+def _canonical_items(root: Path, split: str, sources: Sequence[str] | None = None):
+    for item in SharedDataset(root, split=split, source=sources):
         yield item, canonical_frame(item.mesh).apply(item.mesh)
 
 
 def load_sets(
-    root: str | Path, split: str, cache: FeatureCache, normalizer: FeatureNormalizer, progress: bool = True
+    root: str | Path, split: str, cache: FeatureCache, normalizer: FeatureNormalizer, progress: bool = True,
+    sources: Sequence[str] | None = None,
 ) -> list[FaceSet]:
-    """The scans of one manifest split as :class:`FaceSet` (features normalised, float16)."""
+    """The scans of one manifest split (of ``sources`` only, None: all) as :class:`FaceSet`
+    (features normalised, float16)."""
     from rich.progress import track
 
-    items = list(SharedDataset(root, split=split).entries)
+    items = list(SharedDataset(root, split=split, source=sources).entries)
     sets = []
-    for item, mesh in track(_canonical_items(Path(root), split), total=len(items),
+    for item, mesh in track(_canonical_items(Path(root), split, sources), total=len(items),
                             description=f"features ({split})", disable=not progress, transient=True):
         f = normalizer.transform(np.asarray(cache.get_or_compute(mesh), dtype=np.float32)).astype(np.float16)
         sets.append(FaceSet(item.name, item.source, item.jaw, f, np.asarray(item.labels, dtype=np.int64),
@@ -94,10 +96,10 @@ def load_sets(
     return sets
 
 
-def _fit_normalizer(root: Path, cache: FeatureCache, seed: int) -> FeatureNormalizer:
+def _fit_normalizer(root: Path, cache: FeatureCache, seed: int, sources: Sequence[str] | None) -> FeatureNormalizer:
     rng = np.random.default_rng([seed, 104729])
     parts = []
-    for _, mesh in _canonical_items(root, "train"):
+    for _, mesh in _canonical_items(root, "train", sources):
         f = np.asarray(cache.get_or_compute(mesh), dtype=np.float32)
         parts.append(f[rng.choice(len(f), size=min(NORMALIZER_FACES, len(f)), replace=False)])
     return fit_normalizer(parts)
@@ -115,19 +117,21 @@ def git_commit() -> str | None:
 
 def prepare(
     data: str | Path, cache_dir: str | Path | None = None, seed: int = 0,
-    normalizer: FeatureNormalizer | None = None, progress: bool = True,
+    normalizer: FeatureNormalizer | None = None, progress: bool = True, sources: Sequence[str] | None = None,
 ) -> tuple[FeatureNormalizer, list[FaceSet], list[FaceSet]]:
-    """The normaliser (fitted on the train split unless given) and the train and val sets; an
-    :class:`~toothseg.errors.InputError` when the manifest has no train or no val scans."""
+    """The normaliser (fitted on the train split unless given) and the train and val sets, of
+    ``sources`` only (None: every source); an :class:`~toothseg.errors.InputError` when the
+    manifest has no train or no val scans (of those sources)."""
     root = Path(data)
+    of = f" of source {', '.join(sources)}" if sources is not None else ""
     for split in ("train", "val"):
-        if not SharedDataset(root, split=split).entries:
-            raise InputError(f"{root / 'manifest.csv'}: no scans in the {split} split "
+        if not SharedDataset(root, split=split, source=sources).entries:
+            raise InputError(f"{root / 'manifest.csv'}: no scans{of} in the {split} split "
                              "(training needs train scans and val scans)")
     cache = FeatureCache(cache_dir if cache_dir is not None else default_cache_dir())
     if normalizer is None:
-        normalizer = _fit_normalizer(root, cache, seed)
-    train, val = (load_sets(root, s, cache, normalizer, progress) for s in ("train", "val"))
+        normalizer = _fit_normalizer(root, cache, seed, sources)
+    train, val = (load_sets(root, s, cache, normalizer, progress, sources) for s in ("train", "val"))
     return normalizer, train, val
 
 
@@ -145,12 +149,14 @@ def train_variant(
     command: str | None = None,
     prepared: tuple[FeatureNormalizer, list[FaceSet], list[FaceSet]] | None = None,
     eval_faces: int | None = EVAL_FACES,
+    sources: Sequence[str] | None = None,
 ) -> NetBundle:
     """Train ``variant`` on the manifest's train split of ``data``, select on its val split,
     write the model directory ``out`` (with checkpoints, resumable) and return the model.
     ``epochs`` overrides the per-task defaults (:data:`EPOCHS`); ``command`` (the command line
     that ran this) goes into ``meta.json``; ``prepared`` reuses the output of :func:`prepare`;
-    ``eval_faces`` faces per val scan for the final accuracy (None: all)."""
+    ``eval_faces`` faces per val scan for the final accuracy (None: all); ``sources`` the
+    manifest sources trained and selected on (None: all; the source-transfer protocol leaves one out)."""
     v = VARIANTS[variant]
     out = Path(out)
     coords = coord_columns()
@@ -170,7 +176,7 @@ def train_variant(
     norm_file = out / "normalizer.npz"
     if prepared is None:
         given = FeatureNormalizer.load(norm_file) if resume and norm_file.is_file() else None
-        prepared = prepare(data, cache_dir, seed, given, progress)
+        prepared = prepare(data, cache_dir, seed, given, progress, sources)
         log(f"{variant}: {len(prepared[1])} train scans, {len(prepared[2])} val scans, features loaded in "
             f"{time.perf_counter() - t_start:.0f}s")
     normalizer, train, val = prepared
@@ -190,6 +196,7 @@ def train_variant(
         "training_command": command,
         "git_commit": git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
         "train_scans": len(train), "val_scans": len(val), "faces_per_scan": faces_per_scan,
+        "sources": sorted({s.source for s in train}),
         "training": training, "total_seconds": time.perf_counter() - t_start,
         "val_eval_faces_per_scan": eval_faces,
         "val": summarize(rows),
