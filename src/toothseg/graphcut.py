@@ -32,6 +32,7 @@ __all__ = [
     "energy",
     "min_cut",
     "binary_cut",
+    "expansion_move",
     "alpha_expansion",
     "LabelOptimizer",
 ]
@@ -121,7 +122,7 @@ def binary_cut(unary: np.ndarray, edges: np.ndarray, weights: np.ndarray) -> np.
     return min_cut(u[:, 1] - u[:, 0], edges, w, w).astype(np.int64)
 
 
-def _expansion_move(unary: np.ndarray, edges: np.ndarray, w: np.ndarray, labels: np.ndarray, alpha: int) -> np.ndarray:
+def expansion_move(unary: np.ndarray, edges: np.ndarray, w: np.ndarray, labels: np.ndarray, alpha: int) -> np.ndarray:
     """The optimal alpha-expansion of ``labels`` (every face may keep its label or switch to alpha).
 
     Faces already labelled alpha are left out of the graph; their edges to the others become data
@@ -192,7 +193,7 @@ def alpha_expansion(
     for _ in range(n_iter):
         changed = False
         for alpha in range(u.shape[1]):
-            cand = _expansion_move(u, e, w, lab, alpha)
+            cand = expansion_move(u, e, w, lab, alpha)
             en = energy(cand, u, e, w)
             if en < best - 1e-9 * max(1.0, abs(best)):
                 lab, best, changed = cand, en, True
