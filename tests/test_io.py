@@ -70,6 +70,25 @@ def test_ply_properties_and_ascii(tmp_path: Path) -> None:
     np.testing.assert_array_equal(read_scan(tmp_path / "c.ply").face_labels, labels)
 
 
+def test_binary_ply_is_plyfiles_own_bytes(tmp_path: Path) -> None:
+    """write_ply's numpy writer gives byte for byte what plyfile's (per-face Python loop) writes,
+    and the memory-mapped reader reads it and plyfile's general reader's files back."""
+    from plyfile import PlyData
+
+    from toothseg.io.ply import read_face_confidence
+
+    mesh, labels = _mesh_with_unreferenced()
+    conf = np.linspace(0, 1, mesh.n_faces)
+    for lab, c in ((labels, conf), (None, None)):
+        write_ply(tmp_path / "a.ply", mesh, lab, c)
+        ply = PlyData.read(str(tmp_path / "a.ply"))
+        ply.write(str(tmp_path / "b.ply"))
+        assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
+    write_ply(tmp_path / "c.ply", mesh, labels, conf)
+    np.testing.assert_allclose(read_face_confidence(tmp_path / "c.ply"), conf, atol=1e-6)
+    assert read_face_confidence(tmp_path / "a.ply") is None
+
+
 def test_ascii_stl_and_binary_stl_read_the_same(tmp_path: Path) -> None:
     mesh, _ = _mesh_with_unreferenced()
     tm = mesh.to_trimesh()

@@ -5,20 +5,41 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from plyfile import PlyData, PlyElement
+from plyfile import PlyData, PlyElement, PlyElementParseError
 
 from ..errors import InputError
 from ..fdi import colors
 from ..mesh import Mesh
 from .atomic import atomic_path
 
-__all__ = ["read_ply", "write_ply"]
+__all__ = ["read_ply", "read_face_confidence", "write_ply"]
+
+
+_TRIANGLES = {"face": {"vertex_indices": 3, "vertex_index": 3}}
+
+
+def _read(path: Path) -> PlyData:
+    """The parsed file: a binary file of triangles through plyfile's memory map (lists of known
+    length: fast), anything else (ASCII, polygons) through its general reader."""
+    try:
+        return PlyData.read(str(path), known_list_len=_TRIANGLES)
+    except PlyElementParseError:  # a face that is not a triangle: read it all to report it
+        return PlyData.read(str(path))
+
+
+def read_face_confidence(path: str | Path) -> np.ndarray | None:
+    """(F,) the face ``confidence`` property of a PLY written by :func:`write_ply` (None without it)."""
+    try:
+        face = _read(Path(path))["face"]
+    except Exception as e:  # plyfile raises many types on malformed files
+        raise InputError(f"{path}: not a readable PLY mesh ({type(e).__name__}: {e})") from None
+    return np.asarray(face["confidence"], dtype=np.float64) if "confidence" in face.data.dtype.names else None
 
 
 def read_ply(path: Path) -> tuple[Mesh, np.ndarray | None]:
     """Mesh and per-face FDI labels (None when the file has no face ``label`` property)."""
     try:
-        ply = PlyData.read(str(path))
+        ply = _read(path)
         vert = ply["vertex"]
         face = ply["face"]
         v = np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64)
@@ -84,5 +105,22 @@ def write_ply(
     face_el = PlyElement.describe(fdata, "face", len_types={"vertex_indices": "u1"})
     ply = PlyData([PlyElement.describe(vdata, "vertex"), face_el], text=not binary, byte_order="<")
     with atomic_path(path) as tmp:
-        ply.write(str(tmp))
+        if binary:
+            _write_binary(tmp, ply, vdata, fdata)
+        else:
+            ply.write(str(tmp))
     return Path(path)
+
+
+def _write_binary(path: Path, ply: PlyData, vdata: np.ndarray, fdata: np.ndarray) -> None:
+    """The bytes plyfile's binary writer gives (it loops over the faces in Python): the header,
+    the vertex records, then the face records with the list length (3) before ``vertex_indices``."""
+    names = fdata.dtype.names
+    rec = np.empty(len(fdata), dtype=[("n", "u1")] + [(n, fdata.dtype.fields[n][0]) for n in names])
+    rec["n"] = 3
+    for n in names:
+        rec[n] = fdata[n]
+    with open(path, "wb") as fh:
+        fh.write(ply.header.encode("ascii") + b"\n")
+        fh.write(vdata.tobytes())
+        fh.write(rec.tobytes())
