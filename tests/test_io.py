@@ -165,6 +165,34 @@ def test_bad_input_is_one_clear_error(tmp_path: Path, name: str, content: bytes,
     assert p.read_bytes() == content  # input never modified
 
 
+_CLOUD = b"0 0 0\n1 0 0\n0 1 0\n"
+
+
+@pytest.mark.parametrize(
+    "name,content",
+    [
+        ("cloud.ply", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                      b"property float z\nend_header\n" + _CLOUD),
+        ("cloud_binary.ply", None),
+        ("cloud.obj", b"".join(b"v " + row + b"\n" for row in _CLOUD.splitlines())),
+        ("cloud.off", b"OFF\n3 0 0\n" + _CLOUD),
+    ],
+)
+def test_point_cloud_is_told_it_has_no_faces(tmp_path: Path, name: str, content: bytes | None) -> None:
+    """A file of vertices only, in every reader that can hold one (STL cannot)."""
+    from plyfile import PlyData, PlyElement
+
+    p = tmp_path / name
+    if content is None:
+        v = np.array([(0, 0, 0), (1, 0, 0), (0, 1, 0)], dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+        PlyData([PlyElement.describe(v, "vertex")]).write(str(p))
+    else:
+        p.write_bytes(content)
+    with pytest.raises(InputError) as e:
+        read_scan(p)
+    assert str(e.value) == f"{p}: the mesh has no faces, only 3 vertices (a point cloud?); segmenting needs a triangle mesh"
+
+
 def test_missing_file() -> None:
     with pytest.raises(InputError, match="no such file"):
         read_scan("/nonexistent/scan.ply")

@@ -41,8 +41,10 @@ def read_ply(path: Path) -> tuple[Mesh, np.ndarray | None]:
     try:
         ply = _read(path)
         vert = ply["vertex"]
-        face = ply["face"]
         v = np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64)
+        if "face" not in ply:  # a point cloud
+            return _checked_mesh(path, v, np.zeros((0, 3), np.int64)), None
+        face = ply["face"]
         names = face.data.dtype.names
         key = "vertex_indices" if "vertex_indices" in names else "vertex_index"
         raw = face[key]
@@ -66,7 +68,8 @@ def read_ply(path: Path) -> tuple[Mesh, np.ndarray | None]:
 def _checked_mesh(path: Path, v: np.ndarray, f: np.ndarray) -> Mesh:
     """Build a Mesh, turning structural problems into one InputError line."""
     if len(f) == 0:
-        raise InputError(f"{path}: the mesh has no faces")
+        cloud = f", only {len(v)} vertices (a point cloud?); segmenting needs a triangle mesh" if len(v) else ""
+        raise InputError(f"{path}: the mesh has no faces{cloud}")
     if not np.isfinite(v).all():
         raise InputError(f"{path}: {int((~np.isfinite(v)).any(axis=1).sum())} vertices have NaN or infinite coordinates")
     if f.min() < 0 or f.max() >= len(v):

@@ -36,9 +36,12 @@ def read_trimesh_format(path: Path) -> Mesh:
     if ext == "stl":
         _check_binary_stl(path)
     try:
-        tm = trimesh.load(str(path), file_type=ext, process=False, maintain_order=True, force="mesh")
+        scene = trimesh.load_scene(str(path), file_type=ext, process=False, maintain_order=True)
+        tm = scene.to_mesh()  # what trimesh.load(force="mesh") returns: a point cloud's vertices are dropped
         v = np.asarray(tm.vertices, dtype=np.float64)
         f = np.asarray(tm.faces, dtype=np.int64).reshape(-1, 3)
+        if len(f) == 0:  # keep a point cloud's vertices, so that the error says what the file holds
+            v = np.concatenate([np.zeros((0, 3)), *(g.vertices for g in scene.geometry.values())])
     except Exception as e:  # trimesh raises many types on malformed files
         cause: Exception = e
         try:
