@@ -140,9 +140,16 @@ CASES = [
     ("segment: --workers 0", ["segment", "{arch}", "-o", "{out}/s", "--workers", "0"], "--workers: must be at least 1"),
     ("segment: dask without scheduler", ["segment", "{arch}", "-o", "{out}/s", "--executor", "dask"], "--scheduler"),
     ("segment: -o missing", ["segment", "{arch}"], "-o/--out"),
+    # review
+    ("review: no such folder", ["review", "{missing}", "--no-browser"], "{missing}: no such folder"),
+    ("review: a file", ["review", "{file}", "--no-browser"], "{file}: not a folder"),
+    ("review: no segmented scans", ["review", "{no_data}", "--no-browser"], "{no_data}: no segmented scans"),
+    ("review: --port out of range", ["review", "{no_data}", "--port", "70000"], "--port must be between 0 and 65535"),
+    ("review: --port not a number", ["review", "{no_data}", "--port", "http"], "--port"),
+    ("review: OUT missing", ["review"], "OUT"),
 ]
 
-SUBCOMMANDS = ("demo", "synth", "evaluate", "train", "features", "orient", "segment")
+SUBCOMMANDS = ("demo", "synth", "evaluate", "train", "features", "orient", "segment", "review")
 
 
 def test_table_covers_every_subcommand() -> None:

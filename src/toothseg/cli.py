@@ -134,6 +134,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786")
     s.set_defaults(func=_cmd_segment)
 
+    # --- review ---------------------------------------------------------------
+    r = sub.add_parser("review", help="review and correct segmented scans in the browser (a local web app)")
+    r.add_argument("out", type=Path, metavar="OUT",
+                   help="output folder of toothseg segment (summary.csv, STEM.ply, STEM.json)")
+    r.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (default 8765; 0: any free port)")
+    r.add_argument("--no-browser", action="store_true", help="only print the address; do not open a browser")
+    r.set_defaults(func=_cmd_review)
+
     for command in sub.choices.values():  # --debug also after the subcommand; SUPPRESS keeps one given before
         command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=debug_help)
     return p
@@ -292,6 +300,25 @@ def _cmd_train(args: argparse.Namespace) -> int:
     )
     fit_arch_model(args.data, sources=args.sources).save(args.out / ARCH_FILE)  # the numbering's statistics, same scans
     print(args.out)
+    return 0
+
+
+def _cmd_review(args: argparse.Namespace) -> int:
+    from .review.app import make_server
+
+    server = make_server(args.out, args.port)
+    url = f"http://{server.host}:{server.port}/"
+    print(f"reviewing {args.out} at {url} (Ctrl-C to stop)", flush=True)
+    if not args.no_browser:
+        import webbrowser
+
+        webbrowser.open(url)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
     return 0
 
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import socket
 import threading
 import time
 from collections import OrderedDict
@@ -290,7 +291,9 @@ def make_server(root: str | Path, port: int = 8765) -> BaseWSGIServer:
     if not 0 <= port <= 65535:
         raise InputError(f"--port must be between 0 and 65535, not {port}")
     app = create_app(root)
-    try:
-        return _wsgi_server(HOST, port, app, threaded=True)
+    try:  # bound here: werkzeug would print its own message and exit
+        sock = socket.create_server((HOST, port))
     except OSError as e:
         raise InputError(f"port {port}: {e.strerror or e} (give another with --port)") from None
+    with sock:  # the server listens on a duplicate of it
+        return _wsgi_server(HOST, port, app, threaded=True, fd=sock.fileno())

@@ -277,6 +277,7 @@
     window.addEventListener("keydown", (ev) => {
       const typing = ["INPUT", "SELECT", "TEXTAREA"].includes(document.activeElement?.tagName);
       const key = ev.key.toLowerCase();
+      if (typing && key !== "s") return;  // a field's own keys (its Ctrl-Z too); Ctrl-S still saves
       if ((ev.ctrlKey || ev.metaKey) && key === "z") {
         ev.preventDefault();
         (ev.shiftKey ? redo : undo)();
@@ -286,7 +287,7 @@
       } else if ((ev.ctrlKey || ev.metaKey) && key === "s") {
         ev.preventDefault();
         save().catch(() => {});
-      } else if (!typing && !ev.ctrlKey && !ev.metaKey) {
+      } else if (!typing && !ev.ctrlKey && !ev.metaKey && !ev.altKey) {
         const modes = { v: "view", b: "brush", s: "split" };
         if (modes[key]) setMode(modes[key]);
         else if (key === "f") view.resetView();

@@ -128,6 +128,7 @@ class MeshView {
     }
     this.idTarget = null;
     this.home = mesh.view.map((row) => row.slice());
+    this.fit = this._fit(positions);
     this.resetView();
     new ResizeObserver(() => this.redraw()).observe(canvas);
   }
@@ -163,11 +164,27 @@ class MeshView {
     this.redraw(false);
   }
 
+  /* The mesh's extent in the home view: centre and half sizes on screen, nearest depth. */
+  _fit(positions) {
+    const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+    const step = 3 * Math.max(1, Math.floor(positions.length / 3 / 100000));
+    for (let i = 0; i < positions.length; i += step) {
+      for (let k = 0; k < 3; k++) {
+        const r = this.home[k], d = r[0] * positions[i] + r[1] * positions[i + 1] + r[2] * positions[i + 2];
+        if (d < lo[k]) lo[k] = d;
+        if (d > hi[k]) hi[k] = d;
+      }
+    }
+    return { mid: [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2], half: [(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2], front: hi[2] };
+  }
+
   /* --- camera: a rotation (rows: screen right, up, toward the viewer), a target, a distance --- */
   resetView() {
     this.rot = this.home.map((row) => row.slice());
-    this.target = [0, 0, 0];
-    this.dist = this.radius / Math.tan(FOV / 2) * 1.05;
+    const { mid, half, front } = this.fit, t = Math.tan(FOV / 2);
+    const aspect = this.canvas.clientWidth / Math.max(1, this.canvas.clientHeight) || 1;
+    this.target = [0, 1, 2].map((j) => mid[0] * this.rot[0][j] + mid[1] * this.rot[1][j]);
+    this.dist = front + 1.08 * Math.max(half[1] / t, half[0] / (t * aspect));
     this.redraw();
   }
 
