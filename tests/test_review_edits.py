@@ -3,11 +3,24 @@ store (toothseg.review.store)."""
 
 from __future__ import annotations
 
+import json
+import threading
+import time
+from dataclasses import replace
+from datetime import datetime
+from pathlib import Path
+
 import numpy as np
 import pytest
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+import toothseg.review.store as store
+from toothseg.batch import SUMMARY, Row, read_summary, write_summary
+from toothseg.io import read_scan, write_ply, write_teeth3ds_json
+from toothseg.io.ply import read_face_confidence
 from toothseg.review.edits import EditError, apply_edit, changed_faces
+from toothseg.review.store import ReviewFolder, ScanNotFound, StaleError
 from toothseg.synth import make_arch
 
 
@@ -115,8 +128,6 @@ def test_split_two_merged_teeth(arch, x, y):
     ground-truth tooth (IoU >= 0.9) and the part toward y along the arch gets y."""
     gt = arch.labels
     merged = np.where(gt == y, x, gt)
-    from scipy.sparse.csgraph import connected_components
-
     sub, _ = arch.mesh.submesh(merged == x)
     assert connected_components(sub.face_adjacency_matrix)[0] == 1  # the cut is not just two components
     new, _ = _edit(arch, {"op": "split", "tooth": x, "stroke": _contact_stroke(arch, x, y).tolist(), "to": y}, merged)
@@ -241,3 +252,221 @@ def test_changed_faces():
     assert changed_faces(np.array([0, 11, 11, 12]), np.array([0, 12, 11, 11])).tolist() == [1, 3]
     with pytest.raises(ValueError):
         changed_faces(np.zeros(3), np.zeros(4))
+
+
+# --- the review folder (store) -----------------------------------------------------------------
+
+def _teeth(labels: np.ndarray) -> list[int]:
+    return sorted(int(t) for t in np.unique(labels[labels > 0]))
+
+
+STEMS = {"a": ("upper", 0.42, True), "b": ("lower", 0.999, False), "c": ("upper", 0.97, True)}
+
+
+def _write_result(folder: Path, stem: str, jaw: str, conf: float, flag: bool, seed: int) -> np.ndarray:
+    """STEM.ply + STEM.json as segment_file writes them (labels, colours, confidence; Teeth3DS and
+    the review keys), from a small synthetic arch; returns the labels."""
+    a = make_arch(jaw, n_faces=3000, seed=seed)
+    face_conf = np.random.default_rng(seed).uniform(0.3, 1.0, a.mesh.n_faces)
+    write_ply(folder / f"{stem}.ply", a.mesh, a.labels, face_conf)
+    review = {"needs_review": flag, "confidence": conf, "jaw_probability": 0.9,
+              "tooth_confidence": {str(t): 0.8 for t in a.teeth}}
+    write_teeth3ds_json(folder / f"{stem}.json", a.mesh, a.labels, jaw, stem, review)
+    return a.labels
+
+
+@pytest.fixture
+def batch(tmp_path: Path) -> Path:
+    """OUT of a batch of three scans (a and c flagged; a with a picture) and its summary."""
+    out, inp = tmp_path / "out", tmp_path / "in"
+    out.mkdir()
+    inp.mkdir()
+    rows = {}
+    for seed, (stem, (jaw, conf, flag)) in enumerate(STEMS.items()):
+        labels = _write_result(out, stem, jaw, conf, flag, seed)
+        (inp / f"{stem}.stl").write_bytes(b"solid")
+        outputs = (f"{stem}.ply", f"{stem}.json") + ((f"{stem}.png",) if stem == "a" else ())
+        rows[str(inp / f"{stem}.stl")] = Row(inp / f"{stem}.stl", "ok", jaw, tuple(_teeth(labels)), conf, flag,
+                                             outputs=outputs, input_stamp="1:1", settings="jaw=auto")
+    (out / "a.png").write_bytes(b"\x89PNG")
+    rows[str(inp / "bad.stl")] = Row(inp / "bad.stl", "error", error="bad.stl: the file is empty")
+    write_summary(out / SUMMARY, rows)
+    return out
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _fix(scan) -> np.ndarray:
+    """A correction: the scan's highest-numbered tooth renumbered one position up."""
+    t = max(_teeth(scan.labels))
+    return np.where(scan.labels == t, t + 1, scan.labels)
+
+
+def test_scans_rows_and_order(batch):
+    rows = ReviewFolder(batch).scans()
+    assert [r["stem"] for r in rows] == ["a", "c", "b"]  # flagged first, then by confidence
+    a = rows[0]
+    assert a["jaw"] == "upper" and a["n_teeth"] == len(a["teeth"]) == 14 and a["confidence"] == 0.42
+    assert a["needs_review"] is True and a["reviewed"] is False and a["thumbnail"] == "a.png"
+    assert rows[1]["thumbnail"] is None
+
+
+def test_load_round_trip_and_nothing_written(batch):
+    before = _snapshot(batch)
+    scan = ReviewFolder(batch).load("b")
+    truth = read_scan(batch / "b.ply")
+    assert np.array_equal(scan.labels, truth.face_labels) and scan.mesh.n_faces == truth.mesh.n_faces
+    np.testing.assert_allclose(scan.confidence, read_face_confidence(batch / "b.ply"))
+    assert (scan.jaw, scan.needs_review, scan.scan_confidence, scan.reviewed) == ("lower", False, 0.999, False)
+    assert isinstance(scan.revision, str) and scan.revision == ReviewFolder(batch).load("b").revision
+    ReviewFolder(batch).scans()
+    assert _snapshot(batch) == before
+
+
+def test_save_writes_the_documented_files(batch):
+    before = _snapshot(batch)
+    folder = ReviewFolder(batch)
+    scan = folder.load("a")
+    fixed = _fix(scan)
+    edits = [{"op": "renumber", "tooth": int(max(_teeth(scan.labels))), "to": int(max(_teeth(fixed)))}]
+    rev = folder.save("a", fixed, "upper", scan.revision, edits, who="tester")
+    after = _snapshot(batch)
+    changed = {k for k in after if before.get(k) != after[k]}
+    assert changed == {"a.ply", "a.json", "a.auto.ply", "a.auto.json", "a.edits.json", SUMMARY}
+    assert after["a.auto.ply"] == before["a.ply"] and after["a.auto.json"] == before["a.json"]
+
+    back = folder.load("a")
+    assert rev != scan.revision and back.revision == rev and back.reviewed and back.jaw == "upper"
+    assert np.array_equal(back.labels, fixed)
+    moved = fixed != scan.labels
+    np.testing.assert_allclose(back.confidence[moved], 1.0)
+    np.testing.assert_allclose(back.confidence[~moved], scan.confidence[~moved])
+    doc = json.loads((batch / "a.json").read_text())
+    assert doc["reviewed"] is True and doc["reviewed_by"] == "tester" and doc["needs_review"] is True
+    assert doc["face_labels"] == fixed.tolist() and doc["jaw"] == "upper"
+    assert doc["tooth_confidence"][str(max(_teeth(fixed)))] == 1.0 and doc["tooth_confidence"]["11"] == 0.8
+    log = json.loads((batch / "a.edits.json").read_text())
+    assert len(log) == 1 and log[0]["who"] == "tester" and log[0]["edits"] == edits and log[0]["revision"] == rev
+    assert log[0]["base_revision"] == scan.revision and datetime.fromisoformat(log[0]["when"]).utcoffset().total_seconds() == 0
+    rows = {r.path.stem: r for r in read_summary(batch / SUMMARY).values()}
+    assert rows["a"].reviewed and not rows["b"].reviewed and rows["a"].teeth == tuple(_teeth(fixed))
+    assert rows["bad"].status == "error"
+    assert next(r for r in folder.scans() if r["stem"] == "a")["reviewed"] is True
+
+    # a second save: the originals stay the automatic result, the log grows
+    rev2 = folder.save("a", scan.labels, "upper", rev, [{"op": "swap", "a": 11, "b": 21}], who="second")
+    final = _snapshot(batch)
+    assert final["a.auto.ply"] == before["a.ply"] and final["a.auto.json"] == before["a.json"]
+    assert len(json.loads(final["a.edits.json"])) == 2 and rev2 not in (rev, scan.revision)
+    assert not [k for k in final if k.endswith(".part")]
+
+
+def test_stale_save_refused_and_nothing_lost(batch):
+    one, two = ReviewFolder(batch), ReviewFolder(batch)
+    tab1, tab2 = one.load("c"), two.load("c")
+    assert tab1.revision == tab2.revision
+    fixed = _fix(tab1)
+    one.save("c", fixed, "upper", tab1.revision, [{"op": "shift"}], who="one")
+    saved = _snapshot(batch)
+    with pytest.raises(StaleError, match="saved by someone else"):
+        two.save("c", tab2.labels, "upper", tab2.revision, [], who="two")
+    assert _snapshot(batch) == saved
+    assert np.array_equal(one.load("c").labels, fixed)
+
+
+def test_concurrent_saves_from_one_revision(batch, monkeypatch):
+    """Eight threads save from the same revision at once: exactly one succeeds (the time between
+    the stale check and the writes is stretched, so that an unlocked save would let several in)."""
+    folder = ReviewFolder(batch)
+    scan = folder.load("b")
+    slow_read = store.read_face_confidence
+    monkeypatch.setattr(store, "read_face_confidence", lambda p: (time.sleep(0.05), slow_read(p))[1])
+    results: list[str] = []
+
+    def save(i: int) -> None:
+        try:
+            folder.save("b", np.where(scan.labels == 31, 38 - i % 2, scan.labels), "lower", scan.revision, [], f"t{i}")
+            results.append("ok")
+        except StaleError:
+            results.append("stale")
+
+    threads = [threading.Thread(target=save, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(results) == ["ok"] + ["stale"] * 7
+    assert len(json.loads((batch / "b.edits.json").read_text())) == 1
+
+
+def test_failed_save_changes_nothing(batch, monkeypatch):
+    folder = ReviewFolder(batch)
+    scan = folder.load("a")
+    before = _snapshot(batch)
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("toothseg.review.store.write_teeth3ds_json", broken)
+    with pytest.raises(OSError):
+        folder.save("a", _fix(scan), "upper", scan.revision, [])
+    after = _snapshot(batch)
+    assert {k: v for k, v in after.items() if ".auto." not in k} == before  # only the originals' copies
+    assert folder.load("a").revision == scan.revision  # so the same save can be retried
+
+
+@pytest.mark.parametrize("labels, jaw, msg", [
+    (lambda s: s.labels[:-1], "upper", "values for"),
+    (lambda s: np.where(s.labels == 11, 41, s.labels), "upper", "not of the upper jaw"),
+    (lambda s: np.where(s.labels == 11, 19, s.labels), "upper", "FDI numbers"),
+    (lambda s: s.labels.astype(float), "upper", "FDI numbers"),
+    (lambda s: s.labels, "both", "jaw"),
+])
+def test_save_refuses_bad_labels(batch, labels, jaw, msg):
+    folder = ReviewFolder(batch)
+    scan = folder.load("a")
+    before = _snapshot(batch)
+    with pytest.raises(EditError, match=msg):
+        folder.save("a", labels(scan), jaw, scan.revision, [])
+    assert _snapshot(batch) == before
+
+
+@pytest.mark.parametrize("stem", ["nope", "../out/a", "a/../a", "/etc/passwd", "", ".", "a.auto", "summary", "bad",
+                                  "outside", None, 3])
+def test_unknown_and_traversal_stems(batch, stem):
+    outside = batch.parent / "elsewhere"
+    outside.mkdir()
+    _write_result(outside, "outside", "upper", 0.5, True, 9)
+    for ext in (".ply", ".json"):
+        (batch / f"outside{ext}").symlink_to(outside / f"outside{ext}")
+    rows = read_summary(batch / SUMMARY)
+    rows["x"] = Row(Path("x"), "ok", outputs=("outside.ply", "outside.json", "../elsewhere/outside.ply"))
+    write_summary(batch / SUMMARY, rows)
+    folder = ReviewFolder(batch)
+    assert "outside" not in [r["stem"] for r in folder.scans()]
+    with pytest.raises(ScanNotFound):
+        folder.load(stem)
+    with pytest.raises(ScanNotFound):
+        folder.save(stem, np.zeros(3, dtype=int), "upper", "r", [])
+
+
+def test_folder_without_summary(tmp_path):
+    labels = _write_result(tmp_path, "one", "lower", 0.6, True, 4)
+    folder = ReviewFolder(tmp_path)
+    (row,) = folder.scans()
+    assert row["stem"] == "one" and row["teeth"] == _teeth(labels) and row["needs_review"] and not row["reviewed"]
+    scan = folder.load("one")
+    folder.save("one", np.where(labels == 31, 0, labels), "lower", scan.revision, [{"op": "merge", "a": 0, "b": 31}])
+    assert not (tmp_path / SUMMARY).exists()
+    assert sorted(r["stem"] for r in folder.scans()) == ["one"]  # the .auto copy is not a scan
+    assert folder.scans()[0]["reviewed"] and 31 not in folder.scans()[0]["teeth"]
+
+
+def test_summary_reviewed_column():
+    row = Row(Path("/x/a.stl"), "ok", "upper", (11,), 0.5, True, reviewed=True)
+    assert row.to_csv()["reviewed"] == "yes" and Row.from_csv(row.to_csv()).reviewed
+    old = {k: v for k, v in row.to_csv().items() if k != "reviewed"}  # a summary from before the column
+    assert Row.from_csv(old).reviewed is False
+    assert replace(row, status="error").to_csv()["reviewed"] == ""

@@ -47,11 +47,13 @@ SUMMARY = "summary.csv"
 SAVE_EVERY_S = 2.0
 """Least seconds between two rewrites of the summary during a run."""
 
-COLUMNS = ("file", "status", "jaw", "teeth", "n_teeth", "confidence", "needs_review", "seconds", "warnings", "error",
-           "outputs", "input_stamp", "settings")
+COLUMNS = ("file", "status", "jaw", "teeth", "n_teeth", "confidence", "needs_review", "reviewed", "seconds", "warnings",
+           "error", "outputs", "input_stamp", "settings")
 """Summary columns. ``teeth`` FDI numbers separated by spaces; ``confidence`` the probability of
 the scan's numbering and ``needs_review`` (``yes``/``no``) whether it is under
-:data:`toothseg.numbering.REVIEW_THRESHOLD`; ``warnings`` (the input repairs)
+:data:`toothseg.numbering.REVIEW_THRESHOLD`; ``reviewed`` (``yes``/``no``) whether a person
+has corrected and saved the outputs (``toothseg review``, :mod:`toothseg.review.store`; a scan
+segmented again is ``no`` again); ``warnings`` (the input repairs)
 and ``outputs`` (file names relative to the output folder) separated by ``"; "``;
 ``input_stamp`` the input's size and modification time; ``settings`` jaw, model and the
 segment_file options that are not at their defaults."""
@@ -73,6 +75,7 @@ class Row:
     teeth: tuple[int, ...] = ()
     confidence: float | None = None
     needs_review: bool = False
+    reviewed: bool = False
     seconds: float = 0.0
     warnings: tuple[str, ...] = ()
     error: str = ""
@@ -88,6 +91,7 @@ class Row:
             "teeth": " ".join(map(str, self.teeth)), "n_teeth": str(len(self.teeth)),
             "confidence": "" if self.confidence is None else f"{self.confidence:.4f}",
             "needs_review": ("yes" if self.needs_review else "no") if self.status in _DONE else "",
+            "reviewed": ("yes" if self.reviewed else "no") if self.status in _DONE else "",
             "seconds": f"{self.seconds:.2f}", "warnings": _SEP.join(self.warnings), "error": self.error,
             "outputs": _SEP.join(self.outputs), "input_stamp": self.input_stamp, "settings": self.settings,
         }
@@ -105,8 +109,8 @@ class Row:
         except ValueError:
             teeth, seconds, confidence = (), 0.0, None
         return cls(Path(rec.get("file") or ""), rec.get("status") or "", rec.get("jaw") or "", teeth, confidence,
-                   rec.get("needs_review") == "yes", seconds, items("warnings"), rec.get("error") or "", items("outputs"), rec.get("input_stamp") or "",
-                   rec.get("settings") or "")
+                   rec.get("needs_review") == "yes", rec.get("reviewed") == "yes", seconds, items("warnings"),
+                   rec.get("error") or "", items("outputs"), rec.get("input_stamp") or "", rec.get("settings") or "")
 
 
 @dataclass(frozen=True)
