@@ -79,7 +79,14 @@
   }
 
   function describe(e) {
-    return Object.entries(e).filter(([k]) => !["faces", "stroke"].includes(k)).map(([k, v]) => `${k} ${v}`).join(", ");
+    const as = (label) => (label === 0 ? "gingiva" : label);
+    const text = {
+      renumber: () => `renumber ${e.tooth} \u2192 ${e.to}`, swap: () => `swap ${e.a} \u2194 ${e.b}`,
+      shift: () => `shift ${e.tooth} and the teeth behind it by ${e.by > 0 ? "+" : ""}${e.by}`,
+      merge: () => `merge ${e.b} into ${as(e.a)}`, split: () => `split ${e.to} off ${e.tooth}`,
+      brush: () => `brush ${e.faces.length} faces as ${as(e.to)}`, jaw: () => `jaw \u2192 ${e.to}`,
+    }[e.op];
+    return text ? text() : JSON.stringify(e);
   }
 
   async function edit(e) {

@@ -4,8 +4,8 @@
    The mesh is drawn as non-indexed triangles: face f is vertices 3f..3f+2, so the vertex shader
    knows its face from gl_VertexID and reads the face's label and confidence from two textures
    (an edit uploads the labels again, nothing else). Faces are flat-shaded by a headlight from
-   screen-space derivatives, coloured by label (toothseg.fdi's palette), the selected tooth
-   lightened, low-confidence faces darkened and hatched. A second pass draws face id + 1 into an
+   screen-space derivatives, coloured by label (toothseg.fdi's palette), the other teeth greyed
+   while one is selected, low-confidence faces darkened and hatched. A second pass draws face id + 1 into an
    R32UI buffer: picking a face, or the faces under a brush circle, reads it back. */
 
 const VERTEX_SHADER = `#version 300 es
@@ -43,7 +43,8 @@ void main() {
   vec3 n = normalize(cross(dFdx(v_eye), dFdy(v_eye)));
   float shade = 0.3 + 0.7 * max(dot(n, normalize(vec3(-0.35, 0.45, 1.0))), 0.0);
   vec3 c = u_palette[min(v_label, 63u)];
-  if (int(v_label) == u_selected) c = mix(c, vec3(1.0), 0.45);
+  if (int(v_label) == u_selected) c = mix(c, vec3(1.0), 0.2);
+  else if (u_selected >= 0) c = mix(c, vec3(dot(c, vec3(0.3, 0.59, 0.11))), 0.6) * 0.8;  // the others greyed
   if (v_conf < u_low) c *= mod(gl_FragCoord.x + gl_FragCoord.y, 8.0) < 3.0 ? 0.25 : 0.7;
   colour = vec4(c * shade, 1.0);
 }`;
@@ -160,6 +161,7 @@ class MeshView {
   }
 
   setSelected(label) {
+    if (label === this.selected) return;
     this.selected = label;
     this.redraw(false);
   }
