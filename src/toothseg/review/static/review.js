@@ -78,12 +78,21 @@
     view.setLabels(state.labels);
   }
 
+  /* The label that most of the faces of tooth `label` got from a change (the selection follows a renumbered tooth). */
+  function follow(change, label) {
+    const count = new Map();
+    for (let i = 0; i < change.faces.length; i++) {
+      if (change.before[i] === label) count.set(change.after[i], (count.get(change.after[i]) || 0) + 1);
+    }
+    return [...count.entries()].sort((a, b) => b[1] - a[1])[0]?.[0] ?? label;
+  }
+
   function describe(e) {
     const as = (label) => (label === 0 ? "gingiva" : label);
     const text = {
       renumber: () => `renumber ${e.tooth} \u2192 ${e.to}`, swap: () => `swap ${e.a} \u2194 ${e.b}`,
       shift: () => `shift ${e.tooth} and the teeth behind it by ${e.by > 0 ? "+" : ""}${e.by}`,
-      merge: () => `merge ${e.b} into ${as(e.a)}`, split: () => `split ${e.to} off ${e.tooth}`,
+      merge: () => `merge ${e.b} into ${as(e.a)}`, split: () => `split ${e.tooth} (new part: ${e.to})`,
       brush: () => `brush ${e.faces.length} faces as ${as(e.to)}`, jaw: () => `jaw \u2192 ${e.to}`,
     }[e.op];
     return text ? text() : JSON.stringify(e);
@@ -110,7 +119,7 @@
       state.undo.push(change);
       state.redo = [];
       state.log.push(e);
-      if (e.op === "renumber" && e.tooth === state.selected) state.selected = e.to;
+      if (["renumber", "swap", "shift", "jaw"].includes(e.op)) state.selected = follow(change, state.selected);
       status(`${describe(e)}: ${faces.length} faces changed (${seconds} s)`);
       return change;
     } catch (err) {
