@@ -1,0 +1,112 @@
+"""Source transfer (issue [generalise]): train without a source, score that source.
+
+For every source of the manifest (or ``--sources``): the ``nn`` recipe is trained and selected
+on the train and val splits of the *other* sources (``toothseg train --sources ...``, the
+numbering's arch model fitted on the same scans), and the whole pipeline is scored on the
+held-out source's val + test scans, which no part of that model has seen. Beside it, the
+in-source numbers: the model trained on every source with the same budget (the bundled model
+for the default budget, whose recipe it is; ``OUT/all-sources`` for ``--quick``;
+``--in-source-model`` to give one) on the same source's test split, and on its val + test (val
+was that model's selection split: not held out). One Markdown table per metric: area accuracy (Eq. 12),
+teeth/gingiva, mean tooth IoU, FDI identification (pooled over teeth) and median DCD.
+
+Budgets: ``--quick`` (2 epochs per net, 500 faces per scan and epoch) for iterating on the
+recipe; the default is the bundled model's recipe. Models are written to ``OUT/without-SOURCE``
+and reused when their ``meta.json`` has the same training command.
+
+Run: ``nice .venv/bin/python benchmarks/transfer.py --out /work/runs/transfer --cache /work/cache/features``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+from pathlib import Path
+
+import numpy as np
+
+from segment import COUNTS, accuracy
+from toothseg.data import SharedDataset, find_shared_data, read_manifest
+from toothseg.nets.recipe import train_variant
+from toothseg.numbering import ARCH_FILE, fit_arch_model
+from toothseg.pipeline import Segmenter
+
+QUICK = {"epochs": 2, "faces_per_scan": 500}
+FULL = {"epochs": None, "faces_per_scan": 1500}
+METRICS = {  # name → how one group of per-scan rows becomes one number
+    "area accuracy": lambda rs: np.mean([r["refined"] for r in rs]),
+    "teeth/gingiva": lambda rs: np.mean([r["teeth_gingiva_accuracy"] for r in rs]),
+    "mean tooth IoU": lambda rs: np.mean([r["mean_iou"] for r in rs]),
+    "FDI identification (pooled)": lambda rs: 1 - sum(sum(r[k] for k in COUNTS[1:]) for r in rs)
+    / max(1, sum(r["n_gt_teeth"] for r in rs)),
+    "DCD mm (median)": lambda rs: np.median([r["dcd_mean"] for r in rs]),
+    "jaw right": lambda rs: np.mean([r["jaw_ok"] for r in rs]),
+}
+
+
+def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cache: str | None, seed: int) -> Path:
+    """The ``nn`` model trained on ``sources`` only (reused when already trained with this command)."""
+    opts = ["--data", str(root), "--out", str(model), "--variant", "nn",
+            "--faces-per-scan", str(budget["faces_per_scan"]), "--seed", str(seed), "--sources", *sources]
+    opts += ["--epochs", str(budget["epochs"])] if budget["epochs"] is not None else []
+    command = "toothseg train " + shlex.join(opts)
+    meta = model / "meta.json"
+    if meta.is_file() and (model / ARCH_FILE).is_file() and json.loads(meta.read_text()).get("training_command") == command:
+        return model
+    train_variant(root, model, variant="nn", cache_dir=cache, epochs=budget["epochs"],
+                  faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources)
+    fit_arch_model(root, sources=sources).save(model / ARCH_FILE)
+    return model
+
+
+def table(metric: str, groups: dict[str, dict[str, list[dict]]]) -> str:
+    """One metric: a row per source, a column per condition."""
+    conds = ["in-source test", "in-source val+test", "held-out val+test"]
+    out = [f"| {metric} | scans (test / val+test) | " + " | ".join(conds) + " |", "|---|---|" + "---|" * len(conds)]
+    for src, g in groups.items():
+        cells = [f"{METRICS[metric](g[c]):.4f}" if g.get(c) else "" for c in conds]
+        out.append(f"| {src} | {len(g.get('in-source test', []))} / {len(g.get('held-out val+test', []))} | "
+                   + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=None, help="shared data folder (default: ../shared/data)")
+    ap.add_argument("--out", type=Path, required=True, help="folder for the held-out models and transfer.json")
+    ap.add_argument("--sources", nargs="+", default=None, help="sources to hold out (default: every one)")
+    ap.add_argument("--quick", action="store_true", help="short training (2 epochs, 500 faces per scan)")
+    ap.add_argument("--cache", default=None, help="feature cache folder")
+    ap.add_argument("--in-source-model", default=None,
+                    help="model trained on every source (default: the bundled one; with --quick, trained here)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    root = args.data or find_shared_data()
+    if root is None:
+        raise SystemExit("no shared data (../shared/data or TOOTHSEG_DATA)")
+    every = sorted({e.source for e in read_manifest(root)})
+    budget = QUICK if args.quick else FULL
+    in_model = args.in_source_model
+    if in_model is None and args.quick:
+        in_model = trained_model(root, args.out / "all-sources", every, budget, args.cache, args.seed)
+    in_source = Segmenter(model=in_model)
+    groups: dict[str, dict[str, list[dict]]] = {}
+    for src in args.sources or every:
+        others = [s for s in every if s != src]
+        model = trained_model(root, args.out / f"without-{src}", others, budget, args.cache, args.seed)
+        items = SharedDataset(root, split=["val", "test"], source=src)
+        held = accuracy(root, [], Segmenter(model=model), items=items)["rows"]
+        ins = accuracy(root, [], in_source, items=items)["rows"]
+        groups[src] = {"held-out val+test": held, "in-source val+test": ins,
+                       "in-source test": [r for r in ins if r["split"] == "test"]}
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "transfer.json").write_text(json.dumps({"budget": budget, "groups": groups}, indent=1, default=float))
+    pooled = {c: [r for g in groups.values() for r in g[c]] for c in next(iter(groups.values()))}
+    groups["all (pooled)"] = pooled
+    for metric in METRICS:
+        print(table(metric, groups) + "\n")
+
+
+if __name__ == "__main__":
+    main()
