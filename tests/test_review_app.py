@@ -323,7 +323,7 @@ def _key(page: Page, key: str, modifiers: int) -> None:
                   windowsVirtualKeyCode=ord(key.upper()))
 
 
-def test_review_in_the_browser_renumber_brush_undo_save(browser, served, batch, tmp_path, capsys) -> None:
+def test_review_in_the_browser_renumber_brush_undo_save_stale(browser, served, batch, tmp_path, capsys) -> None:
     url, folder = served
     page = Page(browser)
     page.call("Page.navigate", url=url + "/")
@@ -364,10 +364,18 @@ def test_review_in_the_browser_renumber_brush_undo_save(browser, served, batch, 
     assert page.js("review.labelsBase64()") == after_brush
 
     edits = page.js("JSON.stringify(review.state.undo.map(c => c.edit))")
+    loaded = page.js("review.state.revision")
     page.js("document.getElementById('who').value = 'tester'; document.getElementById('save').click()")
     assert page.until("document.getElementById('status').textContent === 'saved'", seconds=30), _text(page, "status")
-    assert page.errors() == []
     assert [u for u in page.requested() if not u.startswith((url, "data:"))] == []
+    saved_bytes = _files(folder)  # as a second tab opened before that save would: an edit, a save
+    page.js(f"review.state.revision = '{loaded}'; review.edit({{op: 'jaw', to: 'lower'}})"
+            ".then(() => review.save('other tab')).catch(() => {{}})")
+    assert page.until("!document.getElementById('stale').hidden", seconds=30)
+    assert "saved by someone else" in _text(page, "stale") and "not saved" in _text(page, "stale")
+    assert _files(folder) == saved_bytes  # the stale save changed nothing
+    page.js("review.undo()")  # back to what was saved (no unsaved changes to warn about)
+    assert page.errors() == ["Failed to load resource: the server responded with a status of 409 (CONFLICT)"]
 
     # the saved files are the planted labels with the page's two edits, as the library applies them
     edits = json.loads(edits)
