@@ -9,7 +9,7 @@
   const $ = (id) => document.getElementById(id);
   const api = document.body.dataset.api;
   const state = {
-    ready: false, labels: null, jaw: null, revision: null, names: {}, selected: -1, mode: "view",
+    ready: false, labels: null, confidence: null, jaw: null, revision: null, names: {}, selected: -1, mode: "view",
     undo: [], redo: [], log: [], savedTop: null, busy: false, timings: {},
   };
   let view = null;
@@ -92,7 +92,7 @@
     const text = {
       renumber: () => `renumber ${e.tooth} \u2192 ${e.to}`, swap: () => `swap ${e.a} \u2194 ${e.b}`,
       shift: () => `shift ${e.tooth} and the teeth behind it by ${e.by > 0 ? "+" : ""}${e.by}`,
-      merge: () => `merge ${e.b} into ${as(e.a)}`, split: () => `split ${e.tooth} (new part: ${e.to})`,
+      merge: () => (e.a === 0 ? `make ${e.b} gingiva` : `merge ${e.b} into ${e.a}`), split: () => `split ${e.tooth} (new part: ${e.to})`,
       brush: () => `brush ${e.faces.length} faces as ${as(e.to)}`, jaw: () => `jaw \u2192 ${e.to}`,
     }[e.op];
     return text ? text() : JSON.stringify(e);
@@ -222,7 +222,7 @@
       if (!drag) {
         if (ev.target === canvas && !state.busy) {
           const f = view.faceAt(x, y);
-          $("hover").textContent = f >= 0 ? state.names[state.labels[f]] : "";
+          $("hover").textContent = f >= 0 ? `${state.names[state.labels[f]]}, confidence ${(state.confidence[f] / 255).toFixed(2)}` : "";
         }
         return;
       }
@@ -279,6 +279,7 @@
     $("renumber").addEventListener("click", () => attempt({ op: "renumber", tooth: state.selected, to: fdi("renumber-to") }));
     $("swap").addEventListener("click", () => attempt({ op: "swap", a: state.selected, b: fdi("swap-with") }));
     $("merge").addEventListener("click", () => attempt({ op: "merge", a: state.selected, b: fdi("merge-with") }));
+    $("to-gingiva").addEventListener("click", () => attempt({ op: "merge", a: 0, b: state.selected }));
     $("shift-down").addEventListener("click", () => attempt({ op: "shift", tooth: state.selected, by: -1 }));
     $("shift-up").addEventListener("click", () => attempt({ op: "shift", tooth: state.selected, by: 1 }));
     $("split-mode").addEventListener("click", () => setMode("split"));
@@ -324,7 +325,8 @@
       vertices: new Float32Array(bytes(data.vertices).buffer), faces: new Int32Array(bytes(data.faces).buffer),
       labels: bytes(data.labels), confidence: bytes(data.confidence), palette: data.palette, view: data.view,
     };
-    Object.assign(state, { labels: mesh.labels, jaw: data.jaw, revision: data.revision, names: data.names });
+    Object.assign(state, { labels: mesh.labels, confidence: mesh.confidence, jaw: data.jaw, revision: data.revision,
+                           names: data.names });
     view = new MeshView($("gl"), mesh);
     controls();
     pointer();
