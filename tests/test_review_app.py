@@ -127,6 +127,15 @@ def test_start_page_lists_every_scan_flagged_first_without_javascript(client) ->
     assert len(rows) == N_SCANS and rows[0]["stem"] == PLANTED and rows[0]["needs_review"]
 
 
+def test_a_folder_of_one_result_without_a_summary(batch, tmp_path) -> None:
+    for ext in (".ply", ".json"):
+        shutil.copy(batch.out / f"scan01{ext}", tmp_path / f"one{ext}")
+    client = create_app(tmp_path).test_client()
+    assert [s["stem"] for s in client.get("/api/scans").get_json()] == ["one"]
+    assert '<a href="/scan/one">one</a>' in client.get("/").get_data(as_text=True)
+    assert client.get("/api/scan/one").status_code == 200
+
+
 def test_thumbnail_is_rendered_once_into_the_cache(client, folder) -> None:
     r = client.get("/thumb/scan01.png")
     assert r.status_code == 200 and r.data[:8] == b"\x89PNG\r\n\x1a\n"
