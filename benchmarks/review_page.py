@@ -81,8 +81,9 @@ def run(out: Path, faces: int, truth: bool, screenshot: Path | None) -> None:
             png = page.call("Page.captureScreenshot", format="png")["data"]
             screenshot.write_bytes(base64.b64decode(png))
             print(f"{screenshot}: {screenshot.stat().st_size / 1000:.0f} KB")
+        brushed = f"Array.from(review.view.facesInCircle({x}, {y}, 15))"
         for name, edit in [("renumber", f"{{op: 'renumber', tooth: {TOOTH}, to: 18}}"),
-                           ("brush", f"{{op: 'brush', to: 0, faces: Array.from(review.view.facesInCircle({x}, {y}, 15))}}")]:
+                           ("brush", f"{{op: 'brush', to: 0, faces: {brushed}}}")]:
             page.js(f"review.edit({edit}).then(() => review.undo())")
             t = page.js("review.state.timings.lastEdit")
             print(f"  {name}: {t['total']:.2f} s round trip, {t['server']:.3f} s of it in apply_edit")

@@ -351,7 +351,8 @@ def test_review_in_the_browser_renumber_brush_undo_save_stale(browser, served, b
     page.mouse("mouseReleased", x, y)
     assert page.until(f"review.state.selected === {batch.wrong}", seconds=10)
     assert _text(page, "tooth-name").startswith(f"FDI {batch.wrong}: upper right")
-    page.js(f"document.getElementById('renumber-to').value = '{batch.right}'; document.getElementById('renumber').click()")
+    page.js(f"document.getElementById('renumber-to').value = '{batch.right}';"
+            "document.getElementById('renumber').click()")
     assert page.until("review.state.undo.length === 1", seconds=30), _text(page, "status")
 
     page.js("document.querySelector('[data-mode=brush]').click(); document.getElementById('brush-gingiva').click()")
@@ -410,4 +411,5 @@ def test_review_in_the_browser_renumber_brush_undo_save_stale(browser, served, b
 
     page.call("Page.navigate", url=url + "/")
     assert page.until("document.readyState === 'complete'")
-    assert "reviewed" in page.js(f"[...document.querySelectorAll('tbody tr')].find(r => r.textContent.includes('{PLANTED}')).className")
+    row = f"[...document.querySelectorAll('tbody tr')].find(r => r.textContent.includes('{PLANTED}'))"
+    assert "reviewed" in page.js(f"{row}.className")
