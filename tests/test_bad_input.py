@@ -1,6 +1,8 @@
 """Broken inputs, made here in tmp_path: each gets a documented repair or one error line and a
 non-zero exit from ``toothseg segment`` — never a traceback, a changed input or a partial output.
-A 2M-face scan is not an error: it is segmented at full resolution (the slowest test here).
+Valid but unusual input too: reversed or mixed face winding (repaired: same labels as the
+original), two jaws in one file, a point cloud (errors). A 2M-face scan is not an error: it is
+segmented at full resolution (the slowest test here).
 """
 
 from __future__ import annotations
@@ -24,14 +26,38 @@ from toothseg.metrics import face_accuracy
 from toothseg.simplify import subdivide
 from toothseg.synth import make_arch
 from toothseg.orient import canonical_frame
-from toothseg.validate import MIN_FACES, CheckedScan, check_scan
+from toothseg.validate import MIN_FACES, CheckedScan, check_scan, holds_two_jaws, outward_score
 
 ARCH = make_arch("upper", n_faces=8000, seed=1).mesh
+LOWER = make_arch("lower", n_faces=8000, seed=1).mesh
 
 
 def _with(vertices: np.ndarray, *extra_faces: np.ndarray, mesh: Mesh = ARCH) -> Mesh:
     """``mesh`` with vertices and faces appended (faces index the combined vertex array)."""
     return Mesh(np.concatenate([mesh.vertices, vertices.reshape(-1, 3)]), np.concatenate([mesh.faces, *extra_faces]))
+
+
+def _reversed(mesh: Mesh) -> Mesh:
+    """Every face's winding reversed (normals inward, as some exporters write)."""
+    return Mesh(mesh.vertices, mesh.faces[:, ::-1])
+
+
+def _against(mesh: Mesh) -> np.ndarray:
+    """(F,) a patch of faces: those within 4 mm of the first face."""
+    return np.linalg.norm(mesh.face_centroids - mesh.face_centroids[0], axis=1) < 4.0
+
+
+def _mixed(mesh: Mesh) -> Mesh:
+    """The faces of :func:`_against` wound against the rest."""
+    return Mesh(mesh.vertices, np.where(_against(mesh)[:, None], mesh.faces[:, ::-1], mesh.faces))
+
+
+def _bite(upper: Mesh, lower: Mesh, gap: float = 0.5) -> Mesh:
+    """A bite scan of two canonical-frame arches: the lower turned over above the upper, occlusal
+    sides facing, crown tips ``gap`` mm apart."""
+    turned = lower.vertices * [-1.0, 1.0, -1.0]
+    turned[:, 2] += upper.vertices[:, 2].max() - turned[:, 2].min() + gap
+    return Mesh(np.concatenate([upper.vertices, turned]), np.concatenate([upper.faces, lower.faces + upper.n_vertices]))
 
 
 def _ply_bytes(mesh: Mesh, tmp: Path) -> bytes:
@@ -45,6 +71,19 @@ def _raw_ply(vertices: np.ndarray, faces: np.ndarray) -> bytes:
             f"property float z\nelement face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
     rows = [" ".join(map(str, v)) for v in vertices] + ["3 " + " ".join(map(str, f)) for f in faces]
     return (head + "\n".join(rows) + "\n").encode()
+
+
+def _point_cloud_ply(vertices: np.ndarray) -> bytes:
+    """A binary PLY with a vertex element only."""
+    import io
+
+    from plyfile import PlyData, PlyElement
+
+    v = np.empty(len(vertices), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    v["x"], v["y"], v["z"] = vertices.T
+    out = io.BytesIO()
+    PlyData([PlyElement.describe(v, "vertex")]).write(out)
+    return out.getvalue()
 
 
 def _corpus(root: Path) -> tuple[dict[str, Path], dict[str, Path]]:
@@ -81,6 +120,8 @@ def _corpus(root: Path) -> tuple[dict[str, Path], dict[str, Path]]:
         "cube.stl": trimesh.creation.box((30, 30, 30)).export(file_type="stl"),
         "cube_fine.ply": _ply_bytes(Mesh(cube_fine.vertices, cube_fine.faces), tmp),
         "sphere.ply": _ply_bytes(Mesh(sphere.vertices, sphere.faces), tmp),
+        "bite.ply": _ply_bytes(_bite(ARCH, LOWER), tmp),
+        "point_cloud.ply": _point_cloud_ply(ARCH.vertices),
     }
     n, f = ARCH.n_vertices, ARCH.faces
     f_zero = f.copy()
@@ -96,6 +137,8 @@ def _corpus(root: Path) -> tuple[dict[str, Path], dict[str, Path]]:
         "nonmanifold.ply": _ply_bytes(_with(fin_tip, np.c_[fin, n + np.arange(len(fin))]), tmp),
         "components.ply": _ply_bytes(_with(debris_v, debris_f), tmp),
         "unreferenced.ply": _ply_bytes(_with(rng.normal(0, 100, (25, 3))), tmp),
+        "reversed.ply": _ply_bytes(_reversed(ARCH), tmp),
+        "mixed_winding.ply": _ply_bytes(_mixed(ARCH), tmp),
     }
     tmp.unlink()
     (root / "in").mkdir()
@@ -125,14 +168,20 @@ EXPECTED_ERROR = {
     "cube.stl": "only 12 faces",
     "cube_fine.ply": "no dental arch found",
     "sphere.ply": "no dental arch found",
+    "bite.ply": "holds two jaws (a bite scan?): save each jaw in its own file",
+    "point_cloud.ply": f"the mesh has no faces, only {ARCH.n_vertices} vertices (a point cloud?)",
 }
 # the note printed for each repaired case (None: used as it is)
 EXPECTED_REPAIR = {
     "zero_area.ply": "40 zero-area faces labelled like their nearest neighbour",
     "duplicate.ply": "90 duplicate faces labelled like their first copy",
-    "nonmanifold.ply": None,
+    # one fin stands on a border edge, wound against the face there
+    "nonmanifold.ply": f"winding made consistent: 1 of {ARCH.n_faces + len(ARCH.edges_unique[::97])} faces "
+                       "flipped to match their neighbours",
     "components.ply": None,
     "unreferenced.ply": "25 vertices without faces ignored",
+    "reversed.ply": "face winding reversed (normals pointing inward): every face flipped for the stages",
+    "mixed_winding.ply": f"winding made consistent: {int(_against(ARCH).sum())} of {ARCH.n_faces} faces flipped to match their neighbours",
 }
 
 
@@ -143,6 +192,9 @@ DEFECT = {
     "nonmanifold.ply": lambda m: (m.edge_face_count > 2).any(),
     "components.ply": lambda m: m.face_components.max() > 0,
     "unreferenced.ply": lambda m: len(np.unique(m.faces)) < m.n_vertices,
+    "reversed.ply": lambda m: outward_score(m) < 0,
+    # an edge run the same way by its two faces
+    "mixed_winding.ply": lambda m: len(np.unique(m.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=0)) < 3 * m.n_faces,
 }
 
 
@@ -243,6 +295,44 @@ def test_repairs_map_labels_back() -> None:
     dist = np.linalg.norm(checked.mesh.face_centroids[labels[3]] - ARCH.face_centroids[3])
     assert dist < np.sqrt(ARCH.face_areas.mean()) * 3
     assert check_scan(ARCH).repairs == ()
+
+
+def test_winding_restored_exactly() -> None:
+    """Reversed, mixed or both: the stages see the original faces (same order, same winding)."""
+    for mesh in (make_arch("upper", n_faces=8000, seed=2, base=True).mesh, ARCH, LOWER):
+        for bad in (_reversed(mesh), _mixed(mesh), _reversed(_mixed(mesh))):
+            np.testing.assert_array_equal(check_scan(bad).mesh.faces, mesh.faces)
+        assert outward_score(mesh) > 0 > outward_score(_reversed(mesh))
+
+
+def test_two_jaws_told_apart_from_one() -> None:
+    """A bite (either winding, any gap) is two jaws; one arch, or one cut into halves side by side, is not."""
+    for gap in (-1.0, 0.5, 5.0):
+        assert holds_two_jaws(_bite(ARCH, LOWER, gap)) and holds_two_jaws(_reversed(_bite(ARCH, LOWER, gap)))
+    assert not holds_two_jaws(ARCH) and not holds_two_jaws(LOWER)
+    for axis in (0, 1):
+        half = ARCH.face_centroids[:, axis] > 0
+        a, b = ARCH.submesh(half)[0], ARCH.submesh(~half)[0]
+        apart = Mesh(np.concatenate([a.vertices, b.vertices + np.eye(3)[axis]]), np.concatenate([a.faces, b.faces + a.n_vertices]))
+        assert not holds_two_jaws(apart)
+
+
+def test_reversed_synthetic_scan_gets_the_original_labels(cli_run) -> None:
+    from toothseg.pipeline import Segmenter
+
+    _, paths, _, out = cli_run
+    np.testing.assert_array_equal(read_scan(out / "reversed.ply").face_labels, Segmenter().segment(ARCH).labels)
+
+
+def test_reversed_real_scan_gets_the_original_labels(shared_data: Path) -> None:
+    """Identical labels, not merely ≥ 99.9 % of the area: the winding is restored exactly, so the
+    stages see the original mesh."""
+    from toothseg.pipeline import Segmenter
+
+    mesh = read_scan(shared_data / "ios3d" / "001_upper.ply").mesh
+    seg, back = Segmenter(), Segmenter().segment(_reversed(mesh))
+    np.testing.assert_array_equal(back.labels, seg.segment(mesh).labels)
+    assert back.repairs == (EXPECTED_REPAIR["reversed.ply"],)
 
 
 def test_unexpected_exception_is_one_line(tmp_path: Path, monkeypatch, capsys) -> None:
