@@ -89,8 +89,11 @@ class Mesh:
 
     @cached_property
     def _edge_inverse(self) -> tuple[np.ndarray, np.ndarray]:
-        uniq, inv = np.unique(self._edges_sorted, axis=0, return_inverse=True)
-        return uniq, inv.reshape(-1)
+        """Unique edges (lexicographic order) and each face edge's index in them; ``np.unique`` on
+        one int64 key per edge, which sorts as the rows do and is much faster than ``axis=0``."""
+        e = self._edges_sorted
+        _, first, inv = np.unique(e[:, 0] * self.n_vertices + e[:, 1], return_index=True, return_inverse=True)
+        return e[first], inv.reshape(-1)
 
     @cached_property
     def edges_unique(self) -> np.ndarray:
@@ -126,7 +129,8 @@ class Mesh:
         if not pairs:
             return np.zeros((0, 2), dtype=np.int64)
         p = np.sort(np.concatenate(pairs), axis=1)
-        return np.unique(p[p[:, 0] != p[:, 1]], axis=0)
+        p = p[p[:, 0] != p[:, 1]]
+        return p[np.unique(p[:, 0] * self.n_faces + p[:, 1], return_index=True)[1]]  # rows sorted, each once
 
     @cached_property
     def face_adjacency_edges(self) -> np.ndarray:
