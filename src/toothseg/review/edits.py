@@ -92,10 +92,10 @@ def _faces(edit: dict, key: str, n_faces: int) -> np.ndarray:
         raise EditError(f"'{key}' must be a non-empty list of face ids")
     if any(isinstance(f, bool) or not isinstance(f, (int, np.integer)) for f in v):
         raise EditError(f"'{key}' must hold integer face ids only")
-    ids = np.unique(np.asarray(v, dtype=np.int64))
-    if ids[0] < 0 or ids[-1] >= n_faces:
-        raise EditError(f"'{key}': face id {ids[0] if ids[0] < 0 else ids[-1]} is out of range (0..{n_faces - 1})")
-    return ids
+    lo, hi = min(v), max(v)  # before numpy, which cannot hold every JSON integer
+    if lo < 0 or hi >= n_faces:
+        raise EditError(f"'{key}': face id {lo if lo < 0 else hi} is out of range (0..{n_faces - 1})")
+    return np.unique(np.asarray(v, dtype=np.int64))
 
 
 def _radius(edit: dict) -> float:
