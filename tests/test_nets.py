@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -226,13 +227,21 @@ def test_bundled_models_by_name(tmp_path, monkeypatch) -> None:
         load_model("two-level")
 
 
-def test_cli_train_end_to_end(tmp_path) -> None:
-    """`toothseg train` on a miniature data folder (synthetic arches written as PLY + manifest),
-    with the feature cache pre-filled with stand-in features for the canonical meshes."""
-    from toothseg.cli import main
-    from toothseg.features import FeatureCache
-    from toothseg.io import read_mesh, write_ply
+def _cache_features(cache, path, labels: np.ndarray, rng: np.random.Generator) -> None:
+    """Stand-in features of the canonical mesh of the file ``path`` into ``cache``."""
+    from toothseg.io import read_mesh
     from toothseg.orient import canonical_frame
+
+    mesh = read_mesh(path)  # as training reads it (float32 vertices)
+    canon = canonical_frame(mesh).apply(mesh)
+    cache.put(canon, _stand_in_features(canon, labels, rng))
+
+
+def _mini_data(tmp_path):
+    """A miniature shared-data folder (3 train and 2 val synthetic arches as PLY + manifest) and a
+    feature cache holding stand-in features for their canonical meshes."""
+    from toothseg.features import FeatureCache
+    from toothseg.io import write_ply
 
     data, cache = tmp_path / "data", FeatureCache(tmp_path / "cache")
     (data / "synth").mkdir(parents=True)
@@ -242,12 +251,19 @@ def test_cli_train_end_to_end(tmp_path) -> None:
         a = make_arch(jaw=("upper", "lower")[i % 2], n_faces=2000, seed=20 + i)
         name = f"synth/{i:03d}_{a.jaw}.ply"
         write_ply(data / name, a.mesh, face_labels=a.labels)
-        mesh = read_mesh(data / name)  # as training reads it (float32 vertices)
-        canon = canonical_frame(mesh).apply(mesh)
-        cache.put(canon, _stand_in_features(canon, a.labels, rng))
+        _cache_features(cache, data / name, a.labels, rng)
         teeth = " ".join(str(t) for t in np.unique(a.labels[a.labels > 0]))
         rows.append(f"{name},synth,{a.jaw},{a.mesh.n_vertices},{a.mesh.n_faces},{teeth},{split}")
     (data / "manifest.csv").write_text("\n".join(rows) + "\n")
+    return data, cache
+
+
+def test_cli_train_end_to_end(tmp_path) -> None:
+    """`toothseg train` on a miniature data folder (synthetic arches written as PLY + manifest),
+    with the feature cache pre-filled with stand-in features for the canonical meshes."""
+    from toothseg.cli import main
+
+    data, cache = _mini_data(tmp_path)
     out = tmp_path / "model"
     args = ["train", "--data", str(data), "--out", str(out), "--epochs", "1", "--faces-per-scan", "300",
             "--cache", str(cache.directory)]
@@ -265,3 +281,40 @@ def test_cli_train_end_to_end(tmp_path) -> None:
     assert arch.stats_["upper"]["present"][0] < 0.05  # no third molars here; the bundled model has 0.09
     assert main(args + ["--resume"]) == 0  # everything already done: loads the checkpoints
     assert main(["train", "--data", str(data), "--out", str(out), "--variant", "nope"]) == 2
+
+
+def test_cli_train_with_a_reviewed_folder(tmp_path) -> None:
+    """`toothseg train --data SHARED --data REVIEWED`: the reviewed folder's scans whose summary row
+    says reviewed = yes join the train split as source 'reviewed'; the others are left out."""
+    from toothseg.batch import SUMMARY, Row, write_summary
+    from toothseg.cli import main
+    from toothseg.data import SharedDataset
+    from toothseg.io import write_ply, write_teeth3ds_json
+
+    data, cache = _mini_data(tmp_path)
+    reviewed = tmp_path / "reviewed"
+    reviewed.mkdir()
+    rows, rng = {}, np.random.default_rng(1)
+    for i, done in enumerate((True, False)):
+        a = make_arch(jaw="lower", n_faces=2000, seed=40 + i)
+        write_ply(reviewed / f"r{i}.ply", a.mesh, a.labels)
+        write_teeth3ds_json(reviewed / f"r{i}.json", a.mesh, a.labels, a.jaw, f"r{i}", {"reviewed": done})
+        _cache_features(cache, reviewed / f"r{i}.ply", a.labels, rng)
+        rows[f"/in/r{i}.stl"] = Row(Path(f"/in/r{i}.stl"), "ok", a.jaw, a.teeth, 0.5, True, reviewed=done,
+                                    outputs=(f"r{i}.ply", f"r{i}.json"))
+    write_summary(reviewed / SUMMARY, rows)
+
+    items = SharedDataset([data, reviewed], split="train")
+    assert [(e.file, e.source, e.split, e.jaw) for e in items.entries][-1] == ("r0.ply", "reviewed", "train", "lower")
+    assert len(items) == 4 and np.array_equal(items[3].labels, make_arch("lower", n_faces=2000, seed=40).labels)
+    assert not SharedDataset(reviewed, split="val").entries
+
+    out = tmp_path / "model"
+    args = ["train", "--data", str(data), "--data", str(reviewed), "--out", str(out), "--epochs", "1",
+            "--faces-per-scan", "300", "--cache", str(cache.directory)]
+    assert main(args) == 0
+    m = load_model(out)
+    assert m.meta["train_scans"] == 4 and m.meta["val_scans"] == 2 and m.meta["sources"] == ["reviewed", "synth"]
+    assert m.meta["training_command"].startswith(f"toothseg train --data {data} --data {reviewed} --out {out}")
+    assert main(["train", "--data", str(reviewed), "--out", str(tmp_path / "m2")]) == 2  # no val scans
+    assert main(["train", "--data", str(data), "--data", str(tmp_path), "--out", str(tmp_path / "m3")]) == 2

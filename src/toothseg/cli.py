@@ -78,7 +78,9 @@ def _parser() -> argparse.ArgumentParser:
 
     # --- train ----------------------------------------------------------------
     t = sub.add_parser("train", help="train TGCNN + TTCNN (or a Table 3 variant) on the shared scans' train split")
-    t.add_argument("--data", type=Path, required=True, help="shared data folder (manifest.csv with splits)")
+    t.add_argument("--data", type=Path, required=True, action="append",
+                   help="shared data folder (manifest.csv with splits), or a folder reviewed with toothseg review "
+                        "(its scans marked reviewed in summary.csv are train scans, source 'reviewed'); repeatable")
     t.add_argument("--out", type=Path, required=True, help="model directory to write (checkpoints, weights, meta.json)")
     t.add_argument("--variant", default="nn",
                    help="nn (default: the bundled model's recipe, MLP hierarchy), two-level (the paper's CNNs), "
@@ -285,10 +287,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     if args.variant not in VARIANTS:
         raise InputError(f"unknown variant {args.variant!r}; expected one of: {', '.join(VARIANTS)}")
-    if not (args.data / "manifest.csv").is_file():
-        raise InputError(f"{args.data}: no manifest.csv (expected the shared data folder)")
-    opts = ["--data", str(args.data), "--out", str(args.out), "--variant", args.variant,
-            "--faces-per-scan", str(args.faces_per_scan), "--seed", str(args.seed)]
+    for d in args.data:
+        if not (d / "manifest.csv").is_file() and not (d / "summary.csv").is_file():
+            raise InputError(f"{d}: no manifest.csv and no summary.csv (expected the shared data folder or a "
+                             "folder reviewed with toothseg review)")
+    opts = [a for d in args.data for a in ("--data", str(d))]
+    opts += ["--out", str(args.out), "--variant", args.variant,
+             "--faces-per-scan", str(args.faces_per_scan), "--seed", str(args.seed)]
     opts += ["--epochs", str(args.epochs)] if args.epochs is not None else []
     opts += ["--cache", str(args.cache)] if args.cache is not None else []
     opts += ["--sources", *args.sources] if args.sources is not None else []

@@ -1,7 +1,10 @@
-"""Datasets: the shared real scans through their manifest.
+"""Datasets: the shared real scans through their manifest, and reviewed segmentations.
 
 Each item gives the mesh, its per-face FDI labels and its jaw. Splits come from the manifest,
 which assigns them per patient (``SOURCE/ID_JAW.ply``: both jaws of one ID share a split).
+A reviewed folder (``OUT`` of ``toothseg segment``, corrected with ``toothseg review``) adds the
+scans whose ``summary.csv`` row says ``reviewed`` = yes, to the train split, as source
+:data:`REVIEWED` (:func:`reviewed_entries`).
 """
 
 from __future__ import annotations
@@ -19,7 +22,11 @@ from .fdi import Jaw
 from .io import read_scan
 from .mesh import Mesh
 
-__all__ = ["Item", "ManifestEntry", "find_shared_data", "read_manifest", "SharedDataset"]
+__all__ = ["REVIEWED", "Item", "ManifestEntry", "find_shared_data", "read_manifest", "reviewed_entries",
+           "SharedDataset"]
+
+REVIEWED = "reviewed"
+"""Source of the scans of a reviewed folder; they are train scans."""
 
 
 @dataclass(frozen=True)
@@ -89,36 +96,85 @@ def read_manifest(root: str | Path) -> list[ManifestEntry]:
     return entries
 
 
+def _ply_counts(path: Path) -> tuple[int, int]:
+    """(vertices, faces) from a PLY file's header."""
+    counts = {b"vertex": 0, b"face": 0}
+    with open(path, "rb") as fh:
+        for line in fh:
+            words = line.split()
+            if words[:1] == [b"element"] and len(words) == 3 and words[1] in counts:
+                counts[words[1]] = int(words[2])
+            if words[:1] == [b"end_header"]:
+                break
+    return counts[b"vertex"], counts[b"face"]
+
+
+def reviewed_entries(folder: str | Path) -> list[ManifestEntry]:
+    """The reviewed scans of a ``toothseg segment`` output folder: the rows of its ``summary.csv``
+    with ``reviewed`` = yes (:mod:`toothseg.review.store`), as train entries of source
+    :data:`REVIEWED` whose ``file`` is the row's ``STEM.ply`` (relative to the folder)."""
+    path = Path(folder) / "summary.csv"
+    entries = []
+    with open(path, newline="", encoding="utf-8") as fh:
+        for r in csv.DictReader(fh):
+            ply = [o for o in (r.get("outputs") or "").split("; ") if o.endswith(".ply") and "/" not in o]
+            if r.get("reviewed") != "yes" or not ply or not (Path(folder) / ply[0]).is_file():
+                continue
+            try:
+                teeth = tuple(int(t) for t in (r.get("teeth") or "").split())
+            except ValueError:
+                teeth = ()
+            if r.get("jaw") not in ("upper", "lower") or not teeth:
+                raise InputError(f"{path}: the reviewed row of {ply[0]} has no jaw or no teeth")
+            entries.append(ManifestEntry(ply[0], REVIEWED, r["jaw"], *_ply_counts(Path(folder) / ply[0]), teeth, "train"))
+    return entries
+
+
+def _folder_entries(root: Path) -> list[ManifestEntry]:
+    """The entries of a shared-data folder (``manifest.csv``) or of a reviewed folder (``summary.csv``)."""
+    if (root / "manifest.csv").is_file():
+        return read_manifest(root)
+    if (root / "summary.csv").is_file():
+        return reviewed_entries(root)
+    raise FileNotFoundError(f"{root}: neither manifest.csv (shared data) nor summary.csv (a reviewed toothseg "
+                            "segment folder); set TOOTHSEG_DATA or pass root")
+
+
 class SharedDataset(Sequence[Item]):
-    """The shared real scans, filtered by split, source and jaw (None = all); loaded lazily."""
+    """The scans of one or more data folders (shared data with a manifest, or reviewed folders),
+    filtered by split, source and jaw (None = all); loaded lazily. ``root`` None: the shared data
+    (:func:`find_shared_data`)."""
 
     def __init__(
         self,
-        root: str | Path | None = None,
+        root: str | Path | Sequence[str | Path] | None = None,
         split: str | Sequence[str] | None = None,
         source: str | Sequence[str] | None = None,
         jaw: Jaw | None = None,
     ) -> None:
-        found = Path(root) if root is not None else find_shared_data()
-        if found is None or not (found / "manifest.csv").is_file():
+        roots = [find_shared_data()] if root is None else [root] if isinstance(root, (str, Path)) else list(root)
+        if not roots or roots[0] is None:
             raise FileNotFoundError("shared data (manifest.csv) not found; set TOOTHSEG_DATA or pass root")
-        self.root = found
+        self.roots = [Path(r) for r in roots]
+        self.root = self.roots[0]
 
         def _set(x: str | Sequence[str] | None) -> set[str] | None:
             return None if x is None else {x} if isinstance(x, str) else set(x)
 
         splits, sources = _set(split), _set(source)
-        self.entries = [
-            e for e in read_manifest(found)
+        found = [
+            (r, e) for r in self.roots for e in _folder_entries(r)
             if (splits is None or e.split in splits)
             and (sources is None or e.source in sources)
             and (jaw is None or e.jaw == jaw)
         ]
+        self.entries = [e for _, e in found]
+        self._where = [r for r, _ in found]
 
     def __len__(self) -> int:
         return len(self.entries)
 
     def __getitem__(self, i: int) -> Item:  # type: ignore[override]
         e = self.entries[i]
-        scan = read_scan(self.root / e.file)
+        scan = read_scan(self._where[i] / e.file)
         return Item(e.file, scan.mesh, scan.face_labels, e.jaw, e.source, e.split)

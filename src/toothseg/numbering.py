@@ -28,6 +28,7 @@ positions) is the scan's confidence (:data:`REVIEW_THRESHOLD`).
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -512,15 +513,17 @@ def load_arch_model(model: str | Path | None = None) -> ArchModel:
         return ArchModel.load(f)
 
 
-def fit_arch_model(data: str | Path, split: str = "train", sources: list[str] | None = None) -> ArchModel:
-    """:meth:`ArchModel.fit` on the ground truth of one split of a shared-data folder (each scan in
-    its canonical frame, :func:`toothseg.orient.canonical_frame`), optionally of some sources only."""
+def fit_arch_model(data: str | Path | Sequence[str | Path], split: str = "train",
+                   sources: list[str] | None = None) -> ArchModel:
+    """:meth:`ArchModel.fit` on the ground truth of one split of one or more data folders (shared
+    data, reviewed folders: :class:`toothseg.data.SharedDataset`; each scan in its canonical frame,
+    :func:`toothseg.orient.canonical_frame`), optionally of some sources only."""
     from rich.progress import track
 
     from .data import SharedDataset
     from .orient import canonical_frame
 
-    ds = SharedDataset(Path(data), split=split, source=sources)
+    ds = SharedDataset(data, split=split, source=sources)
     scans = ((canonical_frame(it.mesh).apply(it.mesh), it.labels)
              for it in track(ds, description=f"arch model ({split})", total=len(ds), transient=True))
     return ArchModel().fit(scans)

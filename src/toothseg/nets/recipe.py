@@ -73,13 +73,18 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "toothseg" / "features"
 
 
-def _canonical_items(root: Path, split: str, sources: Sequence[str] | None = None):
+DataFolders = str | Path | Sequence[str | Path]
+"""One data folder or several: shared data (``manifest.csv``) and reviewed folders
+(:func:`toothseg.data.reviewed_entries`: their reviewed scans are train scans)."""
+
+
+def _canonical_items(root: DataFolders, split: str, sources: Sequence[str] | None = None):
     for item in SharedDataset(root, split=split, source=sources):
         yield item, canonical_frame(item.mesh).apply(item.mesh)
 
 
 def load_sets(
-    root: str | Path, split: str, cache: FeatureCache, normalizer: FeatureNormalizer, progress: bool = True,
+    root: DataFolders, split: str, cache: FeatureCache, normalizer: FeatureNormalizer, progress: bool = True,
     sources: Sequence[str] | None = None,
 ) -> list[FaceSet]:
     """The scans of one manifest split (of ``sources`` only, None: all) as :class:`FaceSet`
@@ -88,7 +93,7 @@ def load_sets(
 
     items = list(SharedDataset(root, split=split, source=sources).entries)
     sets = []
-    for item, mesh in track(_canonical_items(Path(root), split, sources), total=len(items),
+    for item, mesh in track(_canonical_items(root, split, sources), total=len(items),
                             description=f"features ({split})", disable=not progress, transient=True):
         f = normalizer.transform(np.asarray(cache.get_or_compute(mesh), dtype=np.float32)).astype(np.float16)
         sets.append(FaceSet(item.name, item.source, item.jaw, f, np.asarray(item.labels, dtype=np.int64),
@@ -96,7 +101,7 @@ def load_sets(
     return sets
 
 
-def _fit_normalizer(root: Path, cache: FeatureCache, seed: int, sources: Sequence[str] | None) -> FeatureNormalizer:
+def _fit_normalizer(root: DataFolders, cache: FeatureCache, seed: int, sources: Sequence[str] | None) -> FeatureNormalizer:
     rng = np.random.default_rng([seed, 104729])
     parts = []
     for _, mesh in _canonical_items(root, "train", sources):
@@ -116,18 +121,18 @@ def git_commit() -> str | None:
 
 
 def prepare(
-    data: str | Path, cache_dir: str | Path | None = None, seed: int = 0,
+    data: DataFolders, cache_dir: str | Path | None = None, seed: int = 0,
     normalizer: FeatureNormalizer | None = None, progress: bool = True, sources: Sequence[str] | None = None,
 ) -> tuple[FeatureNormalizer, list[FaceSet], list[FaceSet]]:
     """The normaliser (fitted on the train split unless given) and the train and val sets, of
     ``sources`` only (None: every source); an :class:`~toothseg.errors.InputError` when the
-    manifest has no train or no val scans (of those sources)."""
-    root = Path(data)
+    data folders have no train or no val scans (of those sources)."""
+    root = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
+    lists = ", ".join(str(r / ("manifest.csv" if (r / "manifest.csv").is_file() else "summary.csv")) for r in root)
     of = f" of source {', '.join(sources)}" if sources is not None else ""
     for split in ("train", "val"):
         if not SharedDataset(root, split=split, source=sources).entries:
-            raise InputError(f"{root / 'manifest.csv'}: no scans{of} in the {split} split "
-                             "(training needs train scans and val scans)")
+            raise InputError(f"{lists}: no scans{of} in the {split} split (training needs train scans and val scans)")
     cache = FeatureCache(cache_dir if cache_dir is not None else default_cache_dir())
     if normalizer is None:
         normalizer = _fit_normalizer(root, cache, seed, sources)
@@ -136,7 +141,7 @@ def prepare(
 
 
 def train_variant(
-    data: str | Path,
+    data: DataFolders,
     out: str | Path,
     variant: str = "two-level",
     cache_dir: str | Path | None = None,
@@ -151,7 +156,8 @@ def train_variant(
     eval_faces: int | None = EVAL_FACES,
     sources: Sequence[str] | None = None,
 ) -> NetBundle:
-    """Train ``variant`` on the manifest's train split of ``data``, select on its val split,
+    """Train ``variant`` on the train split of ``data`` (one or more data folders: shared data,
+    reviewed folders), select on its val split,
     write the model directory ``out`` (with checkpoints, resumable) and return the model.
     ``epochs`` overrides the per-task defaults (:data:`EPOCHS`); ``command`` (the command line
     that ran this) goes into ``meta.json``; ``prepared`` reuses the output of :func:`prepare`;
