@@ -57,7 +57,8 @@ def _bite(upper: Mesh, lower: Mesh, gap: float = 0.5) -> Mesh:
     sides facing, crown tips ``gap`` mm apart."""
     turned = lower.vertices * [-1.0, 1.0, -1.0]
     turned[:, 2] += upper.vertices[:, 2].max() - turned[:, 2].min() + gap
-    return Mesh(np.concatenate([upper.vertices, turned]), np.concatenate([upper.faces, lower.faces + upper.n_vertices]))
+    return Mesh(np.concatenate([upper.vertices, turned]),
+                np.concatenate([upper.faces, lower.faces + upper.n_vertices]))
 
 
 def _ply_bytes(mesh: Mesh, tmp: Path) -> bytes:
@@ -181,7 +182,8 @@ EXPECTED_REPAIR = {
     "components.ply": None,
     "unreferenced.ply": "25 vertices without faces ignored",
     "reversed.ply": "face winding reversed (normals pointing inward): every face flipped for the stages",
-    "mixed_winding.ply": f"winding made consistent: {int(_against(ARCH).sum())} of {ARCH.n_faces} faces flipped to match their neighbours",
+    "mixed_winding.ply": f"winding made consistent: {int(_against(ARCH).sum())} of {ARCH.n_faces} faces "
+                         "flipped to match their neighbours",
 }
 
 
@@ -194,7 +196,8 @@ DEFECT = {
     "unreferenced.ply": lambda m: len(np.unique(m.faces)) < m.n_vertices,
     "reversed.ply": lambda m: outward_score(m) < 0,
     # an edge run the same way by its two faces
-    "mixed_winding.ply": lambda m: len(np.unique(m.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=0)) < 3 * m.n_faces,
+    "mixed_winding.ply": lambda m: len(np.unique(m.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=0))
+    < 3 * m.n_faces,
 }
 
 
@@ -313,14 +316,15 @@ def test_two_jaws_told_apart_from_one() -> None:
     for axis in (0, 1):
         half = ARCH.face_centroids[:, axis] > 0
         a, b = ARCH.submesh(half)[0], ARCH.submesh(~half)[0]
-        apart = Mesh(np.concatenate([a.vertices, b.vertices + np.eye(3)[axis]]), np.concatenate([a.faces, b.faces + a.n_vertices]))
+        apart = Mesh(np.concatenate([a.vertices, b.vertices + np.eye(3)[axis]]),
+                     np.concatenate([a.faces, b.faces + a.n_vertices]))
         assert not holds_two_jaws(apart)
 
 
 def test_reversed_synthetic_scan_gets_the_original_labels(cli_run) -> None:
     from toothseg.pipeline import Segmenter
 
-    _, paths, _, out = cli_run
+    out = cli_run[3]
     np.testing.assert_array_equal(read_scan(out / "reversed.ply").face_labels, Segmenter().segment(ARCH).labels)
 
 
@@ -330,8 +334,9 @@ def test_reversed_real_scan_gets_the_original_labels(shared_data: Path) -> None:
     from toothseg.pipeline import Segmenter
 
     mesh = read_scan(shared_data / "ios3d" / "001_upper.ply").mesh
-    seg, back = Segmenter(), Segmenter().segment(_reversed(mesh))
-    np.testing.assert_array_equal(back.labels, seg.segment(mesh).labels)
+    segmenter = Segmenter()
+    back = segmenter.segment(_reversed(mesh))
+    np.testing.assert_array_equal(back.labels, segmenter.segment(mesh).labels)
     assert back.repairs == (EXPECTED_REPAIR["reversed.ply"],)
 
 

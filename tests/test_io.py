@@ -190,7 +190,8 @@ def test_point_cloud_is_told_it_has_no_faces(tmp_path: Path, name: str, content:
         p.write_bytes(content)
     with pytest.raises(InputError) as e:
         read_scan(p)
-    assert str(e.value) == f"{p}: the mesh has no faces, only 3 vertices (a point cloud?); segmenting needs a triangle mesh"
+    assert str(e.value) == (f"{p}: the mesh has no faces, only 3 vertices (a point cloud?); "
+                            "segmenting needs a triangle mesh")
 
 
 def test_missing_file() -> None:

@@ -191,7 +191,8 @@ def _wound_outward(mesh: Mesh, edges: _HalfEdges) -> tuple[Mesh, tuple[str, ...]
     flip = _against_neighbours(mesh, edges)
     if flip.any():
         mesh = Mesh(mesh.vertices, np.where(flip[:, None], mesh.faces[:, ::-1], mesh.faces))
-        notes.append(f"winding made consistent: {int(flip.sum())} of {mesh.n_faces} faces flipped to match their neighbours")
+        notes.append(f"winding made consistent: {int(flip.sum())} of {mesh.n_faces} faces flipped to match "
+                     "their neighbours")
     if outward_score(mesh, edges.border) < 0:  # flips leave the border where it is
         mesh = Mesh(mesh.vertices, mesh.faces[:, ::-1])
         notes.append("face winding reversed (normals pointing inward): every face flipped for the stages")
@@ -208,7 +209,8 @@ def holds_two_jaws(mesh: Mesh, edges: _HalfEdges | None = None) -> bool:
     and are not recognised."""
     edges = edges or _HalfEdges(mesh)
     n_v, f = mesh.n_vertices, mesh.faces
-    graph = sp.csr_matrix((np.ones(2 * len(f)), (f[:, [0, 1]].reshape(-1), f[:, [1, 2]].reshape(-1))), shape=(n_v, n_v))
+    graph = sp.csr_matrix((np.ones(2 * len(f)), (f[:, [0, 1]].reshape(-1), f[:, [1, 2]].reshape(-1))),
+                          shape=(n_v, n_v))  # two edges per face join its three corners
     piece = connected_components(graph, directed=False)[1]
     member = sp.csr_matrix((mesh.face_areas, (piece[f[:, 0]], np.arange(len(f)))))  # (pieces, F) of face areas
     area = member.sum(axis=1).A1
