@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+pytest_plugins = ("browser",)  # the headless-Chromium fixtures (tests/browser.py): browser, chromium
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = (REPO / "../shared/data").resolve()
 

@@ -30,7 +30,7 @@ from toothseg.review.edits import apply_edit
 from toothseg.review.store import ReviewFolder
 from toothseg.synth import make_arch
 
-from browser import Page, browser, chromium  # noqa: F401  (browser and chromium are fixtures)
+from browser import Page
 
 N_SCANS = 20
 SOURCES = [("upper", 1), ("lower", 2), ("upper", 3)]  # (jaw, seed) of the arches segmented

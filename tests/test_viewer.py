@@ -18,7 +18,7 @@ from toothseg.pipeline import segment_file
 from toothseg.synth import make_arch
 from toothseg.viewer import label_name, viewer_html, write_viewer
 
-from browser import Page, browser, chromium  # noqa: F401  (browser and chromium are fixtures)
+from browser import Page
 
 _DTYPES = {"f4": np.float32, "f8": np.float64, "i1": np.int8, "u1": np.uint8, "i2": np.int16,
            "u2": np.uint16, "i4": np.int32, "u4": np.uint32}
