@@ -112,6 +112,24 @@ def test_other_settings_redo_and_other_rows_stay(folder, first, tmp_path) -> Non
     assert [r.status for r in run_batch([s0], out, summary=out / SUMMARY, jaw="upper", progress=False)] == ["skipped"]
 
 
+def test_reviewed_scans_are_never_redone(folder, first, tmp_path) -> None:
+    """A row marked reviewed keeps its outputs even when the settings or the input change."""
+    out = _copy(first[0], tmp_path / "out")
+    summary = _summary(out)
+    summary["s0_upper.ply"]["reviewed"] = "yes"
+    with open(out / SUMMARY, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(next(iter(summary.values()))))
+        w.writeheader()
+        w.writerows(summary.values())
+    before = (out / "s0_upper.ply").read_bytes()
+    rows = run_batch([folder], out, summary=out / SUMMARY, jaw="upper", progress=False)
+    assert {r.path.name: r.status for r in rows} == {"s0_upper.ply": "skipped", "s1_lower.stl": "ok",
+                                                      "s2_lower.ply": "ok"}
+    assert (out / "s0_upper.ply").read_bytes() == before and _summary(out)["s0_upper.ply"]["reviewed"] == "yes"
+    (out / "s0_upper.json").unlink()  # its outputs gone: segmented again
+    assert run_batch([folder / "s0_upper.ply"], out, summary=out / SUMMARY, jaw="upper", progress=False)[0].status == "ok"
+
+
 def test_bad_files_error_rows_others_go_on(folder, first, tmp_path, capsys) -> None:
     src = tmp_path / "scans"
     src.mkdir()

@@ -9,7 +9,9 @@ oversubscribe the machine; Dask workers on ``cores // worker threads``.
 Resume. With a summary (``OUT/summary.csv``, :data:`SUMMARY`), a scan is skipped when its row
 says ``ok`` (or ``skipped``), the input's size and modification time and the settings (jaw,
 model, segment_file options) are those of that row, and every output file the row lists
-exists. This is safe because ``segment_file`` writes a scan's outputs all or none, each
+exists; a scan whose row says ``reviewed`` (corrected in ``toothseg review``) is skipped whenever
+its outputs exist, whatever the input and settings, so that a person's correction is never
+overwritten (delete its outputs to segment it again). This is safe because ``segment_file`` writes a scan's outputs all or none, each
 atomically, and the row is written only after them: a crash between the two leaves outputs
 without a row, and the scan is redone. The summary itself is rewritten atomically (at most
 every :data:`SAVE_EVERY_S` seconds during a run, and when it ends, also on Ctrl-C or an
@@ -314,8 +316,8 @@ def run_batch(
             continue
         seen[key] = path
         old = prev.get(str(path.resolve()))
-        if (old is not None and old.status in _DONE and old.input_stamp == stamp and old.settings == settings
-                and old.outputs and all((out / o).is_file() for o in old.outputs)):
+        if (old is not None and old.status in _DONE and old.outputs and all((out / o).is_file() for o in old.outputs)
+                and (old.reviewed or (old.input_stamp == stamp and old.settings == settings))):
             result[i] = replace(old, path=path, status="skipped")
             continue
         todo[i] = _Job(str(path.resolve()) if remote else str(path), out_abs if remote else str(out), sub, jaw,
