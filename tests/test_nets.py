@@ -258,7 +258,7 @@ def _mini_data(tmp_path):
     return data, cache
 
 
-def test_cli_train_end_to_end(tmp_path) -> None:
+def test_cli_train_end_to_end(tmp_path, capsys) -> None:
     """`toothseg train` on a miniature data folder (synthetic arches written as PLY + manifest),
     with the feature cache pre-filled with stand-in features for the canonical meshes."""
     from toothseg.cli import main
@@ -281,6 +281,12 @@ def test_cli_train_end_to_end(tmp_path) -> None:
     assert arch.stats_["upper"]["present"][0] < 0.05  # no third molars here; the bundled model has 0.09
     assert main(args + ["--resume"]) == 0  # everything already done: loads the checkpoints
     assert main(["train", "--data", str(data), "--out", str(out), "--variant", "nope"]) == 2
+    manifest = data / "manifest.csv"  # other training scans: the checkpoints are not resumed on them
+    lines = manifest.read_text().splitlines()
+    manifest.write_text("\n".join(lines[:1] + lines[2:]) + "\n")
+    capsys.readouterr()
+    assert main(args + ["--resume"]) == 2
+    assert "written with other parameters (data_id" in capsys.readouterr().err
 
 
 def test_cli_train_with_a_reviewed_folder(tmp_path) -> None:

@@ -16,6 +16,7 @@ Variants (Table 3), all on the same features and scans:
 
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 import time
@@ -166,12 +167,15 @@ def train_variant(
     v = VARIANTS[variant]
     out = Path(out)
     coords = coord_columns()
+    entries = SharedDataset(data, split=("train", "val"), source=sources).entries
+    scans = sorted(f"{e.split}:{e.source}:{e.file}" for e in entries)
+    data_id = hashlib.sha1("\n".join(scans).encode()).hexdigest()[:16]  # resume only on the same scans
 
     def trainer(task: str, augment: FeatureAugmenter | None = None) -> Trainer:
         return Trainer(
             task=task, arch=v.arch, epochs=epochs or EPOCHS[task], faces_per_scan=faces_per_scan,
             balanced=v.balanced, class_weighted=v.class_weighted, ignore=None if v.use_coord else coords,
-            augment=augment, seed=seed, checkpoint=out / f"checkpoint_{task}.pt", resume=resume,
+            augment=augment, seed=seed, data_id=data_id, checkpoint=out / f"checkpoint_{task}.pt", resume=resume,
             log=log, progress=progress,
         )
 

@@ -63,6 +63,8 @@ class Trainer:
     ``(feats, labels, rng) -> (feats, labels)`` applied to each epoch's draw; ``patience``
     epochs without a better validation accuracy before stopping; ``lr`` and ``lr_decay``
     (per epoch) of Adam; ``val_faces_per_scan`` size of the fixed validation sample per scan;
+    ``data_id`` names the training data (the recipe: a hash of the train and val scans), so
+    that a checkpoint is resumed only on the data it was trained on;
     ``checkpoint`` file written after every epoch, read back when ``resume``; ``log`` receives
     one line per epoch; ``progress`` shows a rich progress bar.
 
@@ -86,6 +88,7 @@ class Trainer:
         patience: int = 2,
         val_faces_per_scan: int = 2000,
         seed: int = 0,
+        data_id: str = "",
         checkpoint: str | Path | None = None,
         resume: bool = False,
         log: Callable[[str], None] | None = print,
@@ -94,7 +97,7 @@ class Trainer:
         self.task, self.arch, self.epochs, self.faces_per_scan = task, arch, epochs, faces_per_scan
         self.balanced, self.class_weighted, self.ignore, self.augment = balanced, class_weighted, ignore, augment
         self.batch_size, self.lr, self.lr_decay, self.patience = batch_size, lr, lr_decay, patience
-        self.val_faces_per_scan, self.seed = val_faces_per_scan, seed
+        self.val_faces_per_scan, self.seed, self.data_id = val_faces_per_scan, seed, data_id
         self.checkpoint, self.resume, self.log, self.progress = checkpoint, resume, log, progress
 
     # ----------------------------------------------------------------------------- sampling
@@ -153,7 +156,7 @@ class Trainer:
     def _config(self) -> dict:
         return {k: getattr(self, k) for k in (
             "task", "arch", "epochs", "faces_per_scan", "balanced", "class_weighted", "ignore",
-            "batch_size", "lr", "lr_decay", "patience", "val_faces_per_scan", "seed")}
+            "batch_size", "lr", "lr_decay", "patience", "val_faces_per_scan", "seed", "data_id")}
 
     def _save(self, state: dict) -> None:
         if self.checkpoint is None:
