@@ -111,6 +111,11 @@ class Mesh:
         return np.bincount(self._edge_inverse[1], minlength=len(self.edges_unique))
 
     @cached_property
+    def border_edges(self) -> np.ndarray:
+        """(B, 2) the unique edges that only one face has: the open border, holes included."""
+        return self.edges_unique[self.edge_face_count == 1]
+
+    @cached_property
     def face_adjacency(self) -> np.ndarray:
         """(A, 2) pairs of faces sharing an edge, ``a < b``; non-manifold edges give every pair."""
         inv = self._edge_inverse[1]

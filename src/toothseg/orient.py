@@ -228,7 +228,7 @@ class Orienter:
             if closed or min(share, 1.0 - share) < 0.05:
                 return (normal if share > 0.5 else -normal), "cast"
         z0 = vec[:, 0] * (1.0 if vec[:, 0] @ va >= 0 else -1.0)
-        border = mesh.edges_unique[mesh.edge_face_count == 1]
+        border = mesh.border_edges
         if len(border) and (mesh.vertices[border].mean(axis=(0, 1)) - mu) @ z0 > 0:
             z0 = -z0  # inward winding: the open border lies at the gingival end, not the crowns
         z = z0

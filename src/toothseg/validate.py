@@ -93,10 +93,9 @@ def check_scan(mesh: Mesh) -> CheckedScan:
     lo, hi = EXTENT_MM
     if not lo <= extent <= hi:
         raise InputError(f"spans {extent:.3g} mm; a jaw scan in millimetres spans {lo:g}-{hi:g} mm")
-    edges = _HalfEdges(clean)
-    if holds_two_jaws(clean, edges):
+    if holds_two_jaws(clean):
         raise InputError("holds two jaws (a bite scan?): save each jaw in its own file")
-    clean, winding = _wound_outward(clean, edges)
+    clean, winding = _wound_outward(clean)
     repairs += winding
     rank = np.full(len(f), -1, dtype=np.int64)
     rank[kept] = np.arange(len(kept))
@@ -107,36 +106,17 @@ def check_scan(mesh: Mesh) -> CheckedScan:
     return CheckedScan(clean, source, tuple(repairs))
 
 
-class _HalfEdges:
-    """Each face's three edges as wound, row ``3f + k`` = corner ``k`` → corner ``k + 1`` of face
-    ``f`` (``pairs``), ``order`` sorting them by undirected edge, the undirected edge each lies on
-    (``edge``) and how many faces share it (``count``, per half-edge)."""
-
-    def __init__(self, mesh: Mesh) -> None:
-        self.pairs = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-        key = self.pairs.min(axis=1) * mesh.n_vertices + self.pairs.max(axis=1)
-        self.order = np.argsort(key, kind="stable")
-        k = key[self.order]
-        run = np.cumsum(np.concatenate([[True], k[1:] != k[:-1]])) - 1
-        self.edge = np.empty_like(run)
-        self.edge[self.order] = run
-        self.count = np.bincount(run)[self.edge]
-
-    @property
-    def border(self) -> np.ndarray:
-        """(B, 2) the edges that only one face has (the open border, holes included)."""
-        return self.pairs[self.count == 1]
-
-
-def _against_neighbours(mesh: Mesh, edges: _HalfEdges) -> np.ndarray:
+def _against_neighbours(mesh: Mesh) -> np.ndarray:
     """(F,) faces to flip so that the two faces of every manifold edge run along it in opposite
     directions: per patch (faces joined across manifold edges) the winding with more area is kept;
     a non-orientable patch is left as it is."""
     n = mesh.n_faces
-    order = edges.order
-    run = np.flatnonzero((edges.edge[order[:-1]] == edges.edge[order[1:]]) & (edges.count[order[:-1]] == 2))
+    edge = mesh.face_edges.reshape(-1)  # row 3f + k: edge k of face f, from its corner k to corner k + 1
+    order = np.argsort(edge, kind="stable")
+    run = np.flatnonzero((edge[order[:-1]] == edge[order[1:]]) & (mesh.edge_face_count[edge[order[:-1]]] == 2))
     h1, h2 = order[run], order[run + 1]
-    alike = edges.pairs[h1, 0] == edges.pairs[h2, 0]  # both start at the same vertex: wound against each other
+    start = mesh.faces.reshape(-1)  # the corner each face edge starts at
+    alike = start[h1] == start[h2]  # both start at the same vertex: wound against each other
     if not alike.any():
         return np.zeros(n, dtype=bool)
     # the double cover: node f is face f as wound, node f + n face f flipped; a manifold edge joins
@@ -180,26 +160,27 @@ def outward_score(mesh: Mesh, border: np.ndarray | None = None) -> float:
     shell open at the gingiva: outward normals enclose the jaw (positive volume), inward ones the
     outside. Winding-only: no frame, no orientation needed; exactly negated by reversing every face."""
     if border is None:
-        border = _HalfEdges(mesh).border
+        border = mesh.border_edges
     signed, unsigned = _cone_volumes(mesh, border, np.zeros(mesh.n_vertices, dtype=np.int64))
     return float(signed[0] / max(unsigned[0], 1e-300))
 
 
-def _wound_outward(mesh: Mesh, edges: _HalfEdges) -> tuple[Mesh, tuple[str, ...]]:
+def _wound_outward(mesh: Mesh) -> tuple[Mesh, tuple[str, ...]]:
     """The mesh with its faces wound consistently and outward (same faces, same order) and the notes."""
     notes = []
-    flip = _against_neighbours(mesh, edges)
+    border = mesh.border_edges  # flips leave the border where it is
+    flip = _against_neighbours(mesh)
     if flip.any():
         mesh = Mesh(mesh.vertices, np.where(flip[:, None], mesh.faces[:, ::-1], mesh.faces))
         notes.append(f"winding made consistent: {int(flip.sum())} of {mesh.n_faces} faces flipped to match "
                      "their neighbours")
-    if outward_score(mesh, edges.border) < 0:  # flips leave the border where it is
+    if outward_score(mesh, border) < 0:
         mesh = Mesh(mesh.vertices, mesh.faces[:, ::-1])
         notes.append("face winding reversed (normals pointing inward): every face flipped for the stages")
     return mesh, tuple(notes)
 
 
-def holds_two_jaws(mesh: Mesh, edges: _HalfEdges | None = None) -> bool:
+def holds_two_jaws(mesh: Mesh) -> bool:
     """True for two jaws in one file (a bite scan): two connected pieces (faces joined through shared
     vertices), the smaller with at least :data:`TWO_JAWS_MIN_SHARE` of the area, whose occlusal
     directions (each piece's vector area, turned outward by its own :func:`outward_score`: winding
@@ -207,7 +188,6 @@ def holds_two_jaws(mesh: Mesh, edges: _HalfEdges | None = None) -> bool:
     their centroids. Two halves of one arch lie side by side, and the vector area of a cut-open
     half points away from its cut: neither is refused. Closed pieces (casts) have no vector area
     and are not recognised."""
-    edges = edges or _HalfEdges(mesh)
     n_v, f = mesh.n_vertices, mesh.faces
     graph = sp.csr_matrix((np.ones(2 * len(f)), (f[:, [0, 1]].reshape(-1), f[:, [1, 2]].reshape(-1))),
                           shape=(n_v, n_v))  # two edges per face join its three corners
@@ -217,7 +197,7 @@ def holds_two_jaws(mesh: Mesh, edges: _HalfEdges | None = None) -> bool:
     big = np.argsort(area)[::-1][:2]
     if len(big) < 2 or area[big[1]] < TWO_JAWS_MIN_SHARE * mesh.area:
         return False
-    outward = np.sign(_cone_volumes(mesh, edges.border, piece)[0][big])
+    outward = np.sign(_cone_volumes(mesh, mesh.border_edges, piece)[0][big])
     occlusal = (member[big] @ mesh.face_normals) * outward[:, None]
     line = (member[big] @ mesh.face_centroids) / area[big, None]
     line = line[1] - line[0]
