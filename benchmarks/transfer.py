@@ -5,13 +5,14 @@ on the train and val splits of the *other* sources (``toothseg train --sources .
 numbering's arch model fitted on the same scans), and the whole pipeline is scored on the
 held-out source's val + test scans, which no part of that model has seen. Beside it, the
 in-source numbers: the model trained on every source with the same budget (the bundled model
-for the default budget, whose recipe it is; ``OUT/all-sources`` for ``--quick``;
+for the default budget, whose recipe it is; ``OUT/all-sources`` for ``--quick`` or ``--augment``;
 ``--in-source-model`` to give one) on the same source's test split, and on its val + test (val
 was that model's selection split: not held out). One Markdown table per metric: area accuracy (Eq. 12),
 teeth/gingiva, mean tooth IoU, FDI identification (pooled over teeth) and median DCD.
 
 Budgets: ``--quick`` (2 epochs per net, 500 faces per scan and epoch) for iterating on the
-recipe; the default is the bundled model's recipe. Models are written to ``OUT/without-SOURCE``
+recipe; the default is the bundled model's recipe. ``--augment trim`` (or ``density``) adds
+:mod:`toothseg.nets.meshaug`'s variants of every train scan to every model trained here. Models are written to ``OUT/without-SOURCE``
 and reused when their ``meta.json`` has the same training command.
 
 Run: ``nice .venv/bin/python benchmarks/transfer.py --out /work/runs/transfer --cache /work/cache/features``
@@ -45,17 +46,21 @@ METRICS = {  # name → how one group of per-scan rows becomes one number
 }
 
 
-def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cache: str | None, seed: int) -> Path:
-    """The ``nn`` model trained on ``sources`` only (reused when already trained with this command)."""
+def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cache: str | None, seed: int,
+                  augment: list[str]) -> Path:
+    """The ``nn`` model trained on ``sources`` only, with the mesh-level ``augment`` variants (reused
+    when already trained with this command)."""
     opts = ["--data", str(root), "--out", str(model), "--variant", "nn",
             "--faces-per-scan", str(budget["faces_per_scan"]), "--seed", str(seed), "--sources", *sources]
     opts += ["--epochs", str(budget["epochs"])] if budget["epochs"] is not None else []
+    opts += ["--augment", *augment] if augment else []
     command = "toothseg train " + shlex.join(opts)
     meta = model / "meta.json"
     if meta.is_file() and (model / ARCH_FILE).is_file() and json.loads(meta.read_text()).get("training_command") == command:
         return model
     train_variant(root, model, variant="nn", cache_dir=cache, epochs=budget["epochs"],
-                  faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources)
+                  faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources,
+                  augment=augment)
     fit_arch_model(root, sources=sources).save(model / ARCH_FILE)
     return model
 
@@ -81,6 +86,7 @@ def main() -> None:
     ap.add_argument("--in-source-model", default=None,
                     help="model trained on every source (default: the bundled one; with --quick, trained here)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--augment", nargs="+", default=[], help="mesh-level augmentations (toothseg train --augment)")
     args = ap.parse_args()
     root = args.data or find_shared_data()
     if root is None:
@@ -88,13 +94,13 @@ def main() -> None:
     every = sorted({e.source for e in read_manifest(root)})
     budget = QUICK if args.quick else FULL
     in_model = args.in_source_model
-    if in_model is None and args.quick:
-        in_model = trained_model(root, args.out / "all-sources", every, budget, args.cache, args.seed)
+    if in_model is None and (args.quick or args.augment):
+        in_model = trained_model(root, args.out / "all-sources", every, budget, args.cache, args.seed, args.augment)
     in_source = Segmenter(model=in_model)
     groups: dict[str, dict[str, list[dict]]] = {}
     for src in args.sources or every:
         others = [s for s in every if s != src]
-        model = trained_model(root, args.out / f"without-{src}", others, budget, args.cache, args.seed)
+        model = trained_model(root, args.out / f"without-{src}", others, budget, args.cache, args.seed, args.augment)
         items = SharedDataset(root, split=["val", "test"], source=src)
         held = accuracy(root, [], Segmenter(model=model), items=items)["rows"]
         ins = accuracy(root, [], in_source, items=items)["rows"]

@@ -289,6 +289,22 @@ def test_cli_train_end_to_end(tmp_path, capsys) -> None:
     assert "written with other parameters (data_id" in capsys.readouterr().err
 
 
+def test_cli_train_with_mesh_augmentation(tmp_path) -> None:
+    """`toothseg train --augment trim`: every train scan gets a trimmed variant whose features are
+    computed (and cached) beside its own; val scans get none; the command and meta say so."""
+    from toothseg.cli import main
+
+    data, cache = _mini_data(tmp_path)
+    out = tmp_path / "model"
+    assert main(["train", "--data", str(data), "--out", str(out), "--epochs", "1", "--faces-per-scan", "300",
+                 "--cache", str(cache.directory), "--augment", "trim"]) == 0
+    m = load_model(out)
+    assert m.meta["mesh_augment"] == ["trim"] and m.meta["train_scans"] == 3 and m.meta["val_scans"] == 2
+    assert m.meta["training_command"].endswith("--augment trim")
+    assert len(list(cache.directory.glob("*.npy"))) == 5 + 3  # three trimmed train scans, no val variant
+    assert main(["train", "--data", str(data), "--out", str(out), "--augment", "nope"]) == 2
+
+
 def test_cli_train_with_a_reviewed_folder(tmp_path) -> None:
     """`toothseg train --data SHARED --data REVIEWED`: the reviewed folder's scans whose summary row
     says reviewed = yes join the train split as source 'reviewed'; the others are left out."""

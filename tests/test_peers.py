@@ -176,6 +176,34 @@ def test_segment_labels_every_input_face_in_input_order(jaw):
     assert np.mean(quadrant(labels[teeth]) == quadrant(gt[teeth])) > 0.97
 
 
+def test_without_frame_the_cells_keep_the_scans_coordinates(arches):
+    a = arches[1]
+    moved = a.mesh.transformed(_pose(3))
+    raw, framed = C.prepare(moved, a.labels, None, frame=False), C.prepare(moved, a.labels, None)
+    assert raw.jaw == framed.jaw == a.jaw and np.array_equal(raw.matrix, np.eye(4))
+    lo, hi = moved.vertices.min(axis=0), moved.vertices.max(axis=0)
+    assert np.all((raw.centroids >= lo - 1e-9) & (raw.centroids <= hi + 1e-9))
+    assert not np.allclose(raw.centroids.mean(axis=0), framed.centroids.mean(axis=0), atol=5)
+    assert abs(raw.areas.sum() - framed.areas.sum()) < 1e-3 * framed.areas.sum()
+    assert np.bincount(raw.labels, minlength=17).astype(bool).tolist() == np.bincount(framed.labels, minlength=17).astype(bool).tolist()
+
+
+def test_a_model_trained_with_rotations_segments_in_the_scans_own_frame():
+    """The oracle reads canonical x; on an arch turned 180° about its vertical axis it is right in the
+    canonical frame and wrong on every side in the scan's own (``meta["rotate"]``)."""
+    a = make_arch("lower", n_faces=8000, seed=8)
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_euler("z", 180, degrees=True).as_matrix()
+    turned = a.mesh.transformed(m)
+    mod, model = _oracle()
+    teeth = a.labels > 0
+    side = {}
+    for rotate in (False, True):
+        labels, _ = train.PeerSegmenter(mod, model, {"rotate": rotate}).segment(turned, "lower")
+        side[rotate] = np.mean(quadrant(labels[teeth]) == quadrant(a.labels[teeth]))
+    assert side[False] > 0.97 and side[True] < 0.03
+
+
 def test_train_writes_model_curves_meta_and_load_segments(tmp_path):
     small = [make_arch(j, n_faces=3000, seed=s) for s, j in ((6, "upper"), (7, "lower"))]
     scans = [C.prepare(a.mesh, a.labels, a.jaw) for a in small]

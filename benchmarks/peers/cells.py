@@ -4,9 +4,12 @@ A *cell* is one triangle of the scan simplified to 10,000 faces, as in MeshSegNe
 IEEE TMI 2020: scans downsampled to 10,000 cells) and in the DGCNN runs on dental scans.
 :func:`prepare` does, in order:
 
-1. the canonical frame exactly as toothseg's pipeline (:func:`toothseg.orient.canonical_frame`);
-2. the jaw: given (training: the manifest's) or detected (:func:`toothseg.orient.resolve_jaw`);
-   the papers assume the jaw is known, toothseg does not, so neither do the peers at inference;
+1. the canonical frame exactly as toothseg's pipeline (:func:`toothseg.orient.canonical_frame`),
+   or, with ``frame=False`` (the peers trained with their papers' random rotations), the scan in
+   its own coordinates as the user gives it;
+2. the jaw: given (training: the manifest's) or detected (:func:`toothseg.orient.resolve_jaw`, in
+   the canonical frame whatever ``frame`` says); the papers assume the jaw is known, toothseg does
+   not, so neither do the peers at inference;
 3. uniform quadric simplification to 10,000 faces (:class:`toothseg.simplify.Simplifier`,
    ``mode="uniform"``); scans with ≤ 10,000 faces are kept as they are;
 4. labels carried to the cells from the nearest original face (:func:`toothseg.simplify.backproject`);
@@ -54,14 +57,14 @@ CACHE = Path(os.environ.get("TOOTHSEG_PEERS_CACHE", "/work/cache/peers"))
 
 @dataclass(frozen=True)
 class Cells:
-    """One scan as cells, in the canonical frame.
+    """One scan as cells, in the canonical frame (or the scan's own: :func:`prepare`'s ``frame``).
 
-    mesh : the simplified mesh (cells = its faces), canonical frame, mm.
+    mesh : the simplified mesh (cells = its faces), mm.
     inputs : (N, 15) float32 network inputs (:func:`cell_inputs`).
-    centroids, normals : (N, 3) raw cell centroids (mm) and unit normals, canonical frame.
+    centroids, normals : (N, 3) raw cell centroids (mm) and unit normals, in ``mesh``'s frame.
     areas : (N,) cell areas (mm²), the weights of area-weighted accuracy.
     labels : (N,) int64 classes (0..16), or None for an unlabelled scan.
-    jaw : the given or detected jaw.  matrix : 4×4 input → canonical transform.
+    jaw : the given or detected jaw.  matrix : 4×4 input → ``mesh`` transform (identity without frame).
     name, source : where the scan came from (empty for a mesh given directly).
     """
 
@@ -145,14 +148,17 @@ def cell_inputs(small: Mesh) -> np.ndarray:
 
 
 def prepare(mesh: Mesh, labels: np.ndarray | None = None, jaw: str | None = None,
-            n_cells: int = N_CELLS, name: str = "", source: str = "") -> Cells:
-    """The :class:`Cells` of a scan in its own coordinates (steps 1–5 of the module docstring).
+            n_cells: int = N_CELLS, name: str = "", source: str = "", frame: bool = True) -> Cells:
+    """The :class:`Cells` of a scan (steps 1–5 of the module docstring).
 
     ``labels``: (F,) FDI per input face, or None.  ``jaw``: "upper"/"lower", or None/"auto" to detect it.
+    ``frame``: cells in the canonical frame (True) or in the scan's own coordinates (False).
     """
-    frame = canonical_frame(mesh)
-    full = frame.apply(mesh)
-    j = resolve_jaw(full, jaw if jaw is not None else "auto")
+    known = jaw in ("upper", "lower")
+    canonical = canonical_frame(mesh) if frame or not known else None
+    oriented = canonical.apply(mesh) if canonical is not None else None
+    j = jaw if known else resolve_jaw(oriented, jaw)
+    full, matrix = (oriented, canonical.matrix) if frame else (mesh, np.eye(4))
     small = Simplifier(mode="uniform", target_faces=n_cells).simplify(full)
     cls = None
     if labels is not None:
@@ -160,7 +166,7 @@ def prepare(mesh: Mesh, labels: np.ndarray | None = None, jaw: str | None = None
         if len(lab) != mesh.n_faces:
             raise ValueError(f"{len(lab)} labels for {mesh.n_faces} faces")
         cls = fdi_to_class(lab if small is full else backproject(full, small, lab), j)
-    return _cells(small, cls, j, frame.matrix, name, source)
+    return _cells(small, cls, j, matrix, name, source)
 
 
 def _cells(small: Mesh, cls: np.ndarray | None, jaw: Jaw, matrix: np.ndarray, name: str, source: str) -> Cells:

@@ -10,10 +10,13 @@ Tables (Markdown, printed and written to ``OUT/compare.md``):
 1. shared test, per source and pooled: area accuracy (Eq. 12), teeth/gingiva, mean tooth IoU,
    FDI identification (pooled over teeth), median DCD, the 3DTeethSeg'22 TSA / TLA score / TIR as
    its script computes them and the corrected TSA (instance F1) / TIR (all GT teeth), jaw right;
-2. source transfer: each source's val + test scored by the model trained without it
+2. shared test with every scan turned by its own random rotation and moved by up to 30 mm (what a
+   user may feed: the files' own frames are consistent within a source); the peers trained with
+   random rotations see these coordinates, the others (and toothseg) find their canonical frame;
+3. source transfer: each source's val + test scored by the model trained without it
    (toothseg's from ``benchmarks/transfer.py`` in ``--toothseg-transfer``, the peers' in
    ``PEERS/NAME/without-SRC``); a model not trained is a missing row, said under the table;
-3. seconds per 16k-face scan (shared ios3d/001_upper) and per 250k-face scan (synthetic arch),
+4. seconds per 16k-face scan (shared ios3d/001_upper) and per 250k-face scan (synthetic arch),
    median of 3 runs after a warm-up, and the peak RSS while segmenting it (models loaded, the
    warm-up's peak forgotten: ``/proc/self/clear_refs``), each method and case in its own subprocess.
 
@@ -34,10 +37,12 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from rich.progress import track
+from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -96,6 +101,18 @@ def model_id(kind: str, model: str | None) -> str:
 
     d = default_model_dir(model) if kind == "toothseg" and model in BUNDLED else Path(model)
     return f"{kind}:" + hashlib.sha1((d / "meta.json").read_bytes()).hexdigest()[:16]
+
+
+def turned(items: list[Item], seed: int = 0) -> list[Item]:
+    """Each scan rotated by a uniformly random rotation and moved by up to 30 mm per axis (seeded
+    per scan by ``seed`` and its place in ``items``), its name marked ``@turned``."""
+    out = []
+    for i, it in enumerate(items):
+        m = np.eye(4)
+        m[:3, :3] = Rotation.random(random_state=seed + i).as_matrix()
+        m[:3, 3] = np.random.default_rng(seed + i).uniform(-30, 30, 3)
+        out.append(replace(it, name=f"{it.name}@turned", mesh=it.mesh.transformed(m)))
+    return out
 
 
 def score(kind: str, model: str | None, items: list[Item], rows: dict[str, dict], label: str) -> list[dict]:
@@ -218,6 +235,13 @@ def main() -> None:
         rs = score(kind, model, test, rows, f"{name}, shared test")
         cache.write_text(json.dumps(rows, indent=1, default=float))
         in_source[name] = {src: [r for r in rs if r["source"] == src] for src in sources}
+    test_turned = turned(test)
+    moved: dict[str, dict[str, list[dict]]] = {}
+    for name, (kind, model) in methods.items():
+        if name != "toothseg two-level":  # the same front end as toothseg's default
+            rs = score(kind, model, test_turned, rows, f"{name}, shared test turned")
+            cache.write_text(json.dumps(rows, indent=1, default=float))
+            moved[name] = {src: [r for r in rs if r["source"] == src] for src in sources}
     held: dict[str, dict[str, list[dict]]] = {}
     missing = []
     for name, by_src in transfer.items():
@@ -232,6 +256,7 @@ def main() -> None:
     missing.append("toothseg two-level under transfer (its three held-out trainings, ~45 min each, not run)")
 
     parts = ["## Shared test (every method trained on the train split of all sources)\n", table(in_source, []),
+             "\n## Shared test, every scan turned and moved at random (`turned`)\n", table(moved, []),
              "\n## Source transfer (each source's val + test, model trained without that source)\n", table(held, missing)]
     if not args.no_speed:
         parts += ["\n## Speed and memory (this CPU, 2 threads)\n", speed_table(methods, args.repeats)]

@@ -178,9 +178,11 @@ class PeerSegmenter:
 
     def segment(self, mesh: Mesh, jaw: str | None = "auto") -> tuple[np.ndarray, Jaw]:
         """(F,) FDI labels of ``mesh``'s faces in input order, and the jaw (detected unless given):
-        cells → forward on all cells → softmax → the paper's post-processing → FDI → nearest cell."""
+        cells → forward on all cells → softmax → the paper's post-processing → FDI → nearest cell.
+        A model trained with random rotations (``meta["rotate"]``) sees the scan in its own
+        coordinates, as its paper's; the others in toothseg's canonical frame."""
         t = time.perf_counter()
-        cells = prepare(mesh, None, jaw)
+        cells = prepare(mesh, None, jaw, frame=not self.meta.get("rotate", False))
         t1 = time.perf_counter()
         probs = predict_probs(self.module, self.model, cells)
         t2 = time.perf_counter()

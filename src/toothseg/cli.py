@@ -94,6 +94,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--sources", nargs="+", default=None, metavar="SOURCE",
                    help="train and select on these manifest sources only (default: all; the source-transfer "
                         "protocol leaves one out)")
+    t.add_argument("--augment", nargs="+", default=[], choices=["trim", "density"], metavar="NAME",
+                   help="add a variant of every train scan with its features recomputed: trim (gingiva cut "
+                        "2-10 mm closer to the teeth), density (re-simplified to 0.5-1x its faces); default none")
     t.set_defaults(func=_cmd_train)
 
     # --- features -------------------------------------------------------------
@@ -297,11 +300,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     opts += ["--epochs", str(args.epochs)] if args.epochs is not None else []
     opts += ["--cache", str(args.cache)] if args.cache is not None else []
     opts += ["--sources", *args.sources] if args.sources is not None else []
+    opts += ["--augment", *args.augment] if args.augment else []
     command = "toothseg train " + shlex.join(opts)
     train_variant(
         args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
         faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
-        sources=args.sources,
+        sources=args.sources, augment=args.augment,
     )
     fit_arch_model(args.data, sources=args.sources).save(args.out / ARCH_FILE)  # the numbering's statistics, same scans
     print(args.out)

@@ -32,6 +32,7 @@ from ..errors import InputError
 from ..features import FeatureCache, FeatureNormalizer, fit_normalizer
 from ..orient import canonical_frame
 from .augment import FeatureAugmenter, coord_columns
+from .meshaug import MESH_AUGMENTATIONS, variant_rng
 from .evaluate import evaluate_sets, summarize
 from .predict import NetBundle, save_model
 from .train import FaceSet, Trainer
@@ -84,21 +85,31 @@ def _canonical_items(root: DataFolders, split: str, sources: Sequence[str] | Non
         yield item, canonical_frame(item.mesh).apply(item.mesh)
 
 
+def _variants(item, augment: Sequence[str], seed: int):
+    """``(name, mesh, labels)`` of a scan and of its mesh-level variants (:mod:`.meshaug`), in their
+    own canonical frames (a trimmed scan finds its frame again, as a user's would)."""
+    yield item.name, canonical_frame(item.mesh).apply(item.mesh), np.asarray(item.labels, dtype=np.int64)
+    for name in augment:
+        mesh, labels = MESH_AUGMENTATIONS[name]()(item.mesh, np.asarray(item.labels, dtype=np.int64),
+                                                  variant_rng(seed, name, item.name))
+        yield f"{item.name}~{name}", canonical_frame(mesh).apply(mesh), labels
+
+
 def load_sets(
     root: DataFolders, split: str, cache: FeatureCache, normalizer: FeatureNormalizer, progress: bool = True,
-    sources: Sequence[str] | None = None,
+    sources: Sequence[str] | None = None, augment: Sequence[str] = (), seed: int = 0,
 ) -> list[FaceSet]:
     """The scans of one manifest split (of ``sources`` only, None: all) as :class:`FaceSet`
-    (features normalised, float16)."""
+    (features normalised, float16), each followed by its ``augment`` variants (:mod:`.meshaug`)."""
     from rich.progress import track
 
-    items = list(SharedDataset(root, split=split, source=sources).entries)
+    items = SharedDataset(root, split=split, source=sources)
     sets = []
-    for item, mesh in track(_canonical_items(root, split, sources), total=len(items),
-                            description=f"features ({split})", disable=not progress, transient=True):
-        f = normalizer.transform(np.asarray(cache.get_or_compute(mesh), dtype=np.float32)).astype(np.float16)
-        sets.append(FaceSet(item.name, item.source, item.jaw, f, np.asarray(item.labels, dtype=np.int64),
-                            mesh.face_areas.copy(), mesh.face_centroids[:, 0].astype(np.float32)))
+    for item in track(items, total=len(items), description=f"features ({split})", disable=not progress, transient=True):
+        for name, mesh, labels in _variants(item, augment, seed):
+            f = normalizer.transform(np.asarray(cache.get_or_compute(mesh), dtype=np.float32)).astype(np.float16)
+            sets.append(FaceSet(name, item.source, item.jaw, f, labels, mesh.face_areas.copy(),
+                                mesh.face_centroids[:, 0].astype(np.float32)))
     return sets
 
 
@@ -124,20 +135,26 @@ def git_commit() -> str | None:
 def prepare(
     data: DataFolders, cache_dir: str | Path | None = None, seed: int = 0,
     normalizer: FeatureNormalizer | None = None, progress: bool = True, sources: Sequence[str] | None = None,
+    augment: Sequence[str] = (),
 ) -> tuple[FeatureNormalizer, list[FaceSet], list[FaceSet]]:
-    """The normaliser (fitted on the train split unless given) and the train and val sets, of
-    ``sources`` only (None: every source); an :class:`~toothseg.errors.InputError` when the
-    data folders have no train or no val scans (of those sources)."""
+    """The normaliser (fitted on the train split's scans unless given) and the train and val sets, of
+    ``sources`` only (None: every source), the train scans with their ``augment`` variants; an
+    :class:`~toothseg.errors.InputError` when the data folders have no train or no val scans (of those
+    sources) or ``augment`` names an unknown transform."""
     root = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
     lists = ", ".join(str(r / ("manifest.csv" if (r / "manifest.csv").is_file() else "summary.csv")) for r in root)
     of = f" of source {', '.join(sources)}" if sources is not None else ""
     for split in ("train", "val"):
         if not SharedDataset(root, split=split, source=sources).entries:
             raise InputError(f"{lists}: no scans{of} in the {split} split (training needs train scans and val scans)")
+    unknown = sorted(set(augment) - set(MESH_AUGMENTATIONS))
+    if unknown:
+        raise InputError(f"unknown mesh augmentation {', '.join(unknown)} (known: {', '.join(MESH_AUGMENTATIONS)})")
     cache = FeatureCache(cache_dir if cache_dir is not None else default_cache_dir())
     if normalizer is None:
         normalizer = _fit_normalizer(root, cache, seed, sources)
-    train, val = (load_sets(root, s, cache, normalizer, progress, sources) for s in ("train", "val"))
+    train = load_sets(root, "train", cache, normalizer, progress, sources, augment, seed)
+    val = load_sets(root, "val", cache, normalizer, progress, sources)
     return normalizer, train, val
 
 
@@ -156,6 +173,7 @@ def train_variant(
     prepared: tuple[FeatureNormalizer, list[FaceSet], list[FaceSet]] | None = None,
     eval_faces: int | None = EVAL_FACES,
     sources: Sequence[str] | None = None,
+    augment: Sequence[str] = (),
 ) -> NetBundle:
     """Train ``variant`` on the train split of ``data`` (one or more data folders: shared data,
     reviewed folders), select on its val split,
@@ -163,19 +181,20 @@ def train_variant(
     ``epochs`` overrides the per-task defaults (:data:`EPOCHS`); ``command`` (the command line
     that ran this) goes into ``meta.json``; ``prepared`` reuses the output of :func:`prepare`;
     ``eval_faces`` faces per val scan for the final accuracy (None: all); ``sources`` the
-    manifest sources trained and selected on (None: all; the source-transfer protocol leaves one out)."""
+    manifest sources trained and selected on (None: all; the source-transfer protocol leaves one out);
+    ``augment`` the mesh-level variants added to every train scan (:data:`.meshaug.MESH_AUGMENTATIONS`)."""
     v = VARIANTS[variant]
     out = Path(out)
     coords = coord_columns()
     entries = SharedDataset(data, split=("train", "val"), source=sources).entries
-    scans = sorted(f"{e.split}:{e.source}:{e.file}" for e in entries)
+    scans = sorted(f"{e.split}:{e.source}:{e.file}" for e in entries) + [f"augment:{a}" for a in augment]
     data_id = hashlib.sha1("\n".join(scans).encode()).hexdigest()[:16]  # resume only on the same scans
 
-    def trainer(task: str, augment: FeatureAugmenter | None = None) -> Trainer:
+    def trainer(task: str, features_augment: FeatureAugmenter | None = None) -> Trainer:
         return Trainer(
             task=task, arch=v.arch, epochs=epochs or EPOCHS[task], faces_per_scan=faces_per_scan,
             balanced=v.balanced, class_weighted=v.class_weighted, ignore=None if v.use_coord else coords,
-            augment=augment, seed=seed, data_id=data_id, checkpoint=out / f"checkpoint_{task}.pt", resume=resume,
+            augment=features_augment, seed=seed, data_id=data_id, checkpoint=out / f"checkpoint_{task}.pt", resume=resume,
             log=log, progress=progress,
         )
 
@@ -186,16 +205,16 @@ def train_variant(
     norm_file = out / "normalizer.npz"
     if prepared is None:
         given = FeatureNormalizer.load(norm_file) if resume and norm_file.is_file() else None
-        prepared = prepare(data, cache_dir, seed, given, progress, sources)
+        prepared = prepare(data, cache_dir, seed, given, progress, sources, augment)
         log(f"{variant}: {len(prepared[1])} train scans, {len(prepared[2])} val scans, features loaded in "
             f"{time.perf_counter() - t_start:.0f}s")
     normalizer, train, val = prepared
     normalizer.save(norm_file)
 
-    augment = FeatureAugmenter(normalizer)
+    features_augment = FeatureAugmenter(normalizer)
     nets, training = {}, {}
     for task in v.tasks:
-        fitted = trainer(task, augment).fit(train, val)
+        fitted = trainer(task, features_augment).fit(train, val)
         nets[task] = fitted.net_
         training[task] = {"best_epoch": fitted.best_epoch_, "val_sample_area_acc": fitted.best_val_,
                           "train_seconds": fitted.train_seconds_, "history": fitted.history_}
@@ -205,7 +224,8 @@ def train_variant(
     bundle.meta = {
         "training_command": command,
         "git_commit": git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
-        "train_scans": len(train), "val_scans": len(val), "faces_per_scan": faces_per_scan,
+        "train_scans": len(train) // (1 + len(augment)), "mesh_augment": list(augment),
+        "val_scans": len(val), "faces_per_scan": faces_per_scan,
         "sources": sorted({s.source for s in train}),
         "training": training, "total_seconds": time.perf_counter() - t_start,
         "val_eval_faces_per_scan": eval_faces,

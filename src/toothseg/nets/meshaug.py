@@ -1,0 +1,77 @@
+"""Mesh-level augmentation of training scans (issue [generalise]): variants whose features are recomputed.
+
+:mod:`.augment` covers what acts on the COORD block alone (mirror, frame errors, scale, noise)
+on cached features. What differs between scanners and labs in the *surface* needs the 600
+features of a changed mesh, so each transform here makes, from a train scan and its labels, one
+variant scan and its labels; training adds every variant beside its original (the features are
+cached by content like any scan's, the normaliser is the originals'):
+
+- :class:`TrimGingiva` (``trim``): the gingiva cut ``U(low, high)`` mm closer to the teeth (every
+  gingival face within that Euclidean distance of the scan's open border dropped, then any piece
+  left without a tooth), as labs and scanners that keep less gum give;
+- :class:`Resimplify` (``density``): the scan re-simplified to ``U(low, high)`` × its faces (uniform
+  quadric collapse, :class:`~toothseg.simplify.Simplifier`), labels by nearest face (Sec. 4.5).
+
+Each variant is drawn from its own generator, seeded by the seed, the transform and the scan's name,
+so it does not depend on the order or the set of scans.
+"""
+
+from __future__ import annotations
+
+import zlib
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..mesh import Mesh
+from ..simplify import Simplifier, backproject
+
+__all__ = ["MeshTransform", "TrimGingiva", "Resimplify", "MESH_AUGMENTATIONS", "variant_rng"]
+
+
+class MeshTransform(Protocol):
+    def __call__(self, mesh: Mesh, labels: np.ndarray, rng: np.random.Generator) -> tuple[Mesh, np.ndarray]: ...
+
+
+class TrimGingiva:
+    """Drop the gingival faces whose centroid lies within ``d ~ U(low_mm, high_mm)`` of the open
+    border's vertices, then every connected piece without a tooth face. Tooth faces are kept."""
+
+    def __init__(self, low_mm: float = 2.0, high_mm: float = 10.0) -> None:
+        self.low_mm, self.high_mm = low_mm, high_mm
+
+    def __call__(self, mesh: Mesh, labels: np.ndarray, rng: np.random.Generator) -> tuple[Mesh, np.ndarray]:
+        d = rng.uniform(self.low_mm, self.high_mm)
+        border = np.unique(mesh.border_edges)
+        if len(border) == 0:
+            return mesh, labels
+        dist = cKDTree(mesh.vertices[border]).query(mesh.face_centroids)[0]
+        kept, idx = mesh.submesh((labels > 0) | (dist >= d))
+        lab = labels[idx]
+        comp = kept.face_components
+        with_teeth = np.unique(comp[lab > 0])
+        out, idx2 = kept.submesh(np.isin(comp, with_teeth))
+        return out, lab[idx2]
+
+
+class Resimplify:
+    """The scan re-simplified to ``r ~ U(low, high)`` × its faces (uniform quadric collapse), labels
+    carried by nearest face (:func:`~toothseg.simplify.backproject`)."""
+
+    def __init__(self, low: float = 0.5, high: float = 1.0) -> None:
+        self.low, self.high = low, high
+
+    def __call__(self, mesh: Mesh, labels: np.ndarray, rng: np.random.Generator) -> tuple[Mesh, np.ndarray]:
+        target = int(round(mesh.n_faces * rng.uniform(self.low, self.high)))
+        small = Simplifier(mode="uniform", target_faces=target).simplify(mesh)
+        return small, (labels if small is mesh else backproject(mesh, small, labels))
+
+
+MESH_AUGMENTATIONS: dict[str, type] = {"trim": TrimGingiva, "density": Resimplify}
+"""Name (``toothseg train --augment NAME``) → transform class (default parameters)."""
+
+
+def variant_rng(seed: int, name: str, scan: str) -> np.random.Generator:
+    """The generator of one scan's variant under one transform."""
+    return np.random.default_rng([seed, zlib.crc32(name.encode()), zlib.crc32(scan.encode())])

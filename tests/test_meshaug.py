@@ -1,0 +1,56 @@
+"""Mesh-level training augmentations (issue [generalise]): trimmed gingiva, re-simplified density."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from toothseg.nets.meshaug import MESH_AUGMENTATIONS, Resimplify, TrimGingiva, variant_rng
+from toothseg.synth import make_arch
+
+
+@pytest.fixture(scope="module")
+def arch():
+    return make_arch("lower", n_faces=12000, seed=3)
+
+
+def _carried(mesh, out):
+    """Index of the input face at each output face's centroid (for faces kept as they are)."""
+    d, i = cKDTree(mesh.face_centroids).query(out.face_centroids)
+    return d, i
+
+
+def test_trim_keeps_every_tooth_face_and_cuts_the_gingiva_near_the_border(arch):
+    mesh, labels = arch.mesh, arch.labels
+    out, lab = TrimGingiva(4.0, 4.0)(mesh, labels, np.random.default_rng(0))
+    d, i = _carried(mesh, out)
+    assert np.allclose(d, 0) and np.array_equal(lab, labels[i])  # faces kept whole, labels with them
+    assert np.sum(lab > 0) == np.sum(labels > 0)
+    border = np.unique(mesh.border_edges)
+    to_border = cKDTree(mesh.vertices[border]).query(out.face_centroids)[0]
+    assert np.all(to_border[lab == 0] >= 4.0)
+    assert 0.2 < np.sum(lab == 0) / np.sum(labels == 0) < 0.95
+    assert len(np.unique(out.face_components)) <= len(np.unique(mesh.face_components))
+    wider, wl = TrimGingiva(8.0, 8.0)(mesh, labels, np.random.default_rng(0))
+    assert np.sum(wl == 0) < np.sum(lab == 0)
+
+
+def test_resimplify_changes_the_density_and_keeps_the_labels_in_place(arch):
+    mesh, labels = arch.mesh, arch.labels
+    out, lab = Resimplify(0.5, 0.5)(mesh, labels, np.random.default_rng(0))
+    assert abs(out.n_faces - mesh.n_faces / 2) < 0.02 * mesh.n_faces and len(lab) == out.n_faces
+    assert abs(out.area - mesh.area) < 0.02 * mesh.area
+    _, i = _carried(mesh, out)
+    assert np.mean(lab == labels[i]) > 0.97
+    tooth_share = lambda m, y: m.face_areas[y > 0].sum() / m.area  # noqa: E731
+    assert abs(tooth_share(out, lab) - tooth_share(mesh, labels)) < 0.01
+
+
+def test_variants_are_seeded_per_scan_and_transform(arch):
+    a = variant_rng(0, "trim", "ios3d/001_upper.ply").random(3)
+    assert np.array_equal(a, variant_rng(0, "trim", "ios3d/001_upper.ply").random(3))
+    assert not np.array_equal(a, variant_rng(0, "trim", "ios3d/002_upper.ply").random(3))
+    assert not np.array_equal(a, variant_rng(0, "density", "ios3d/001_upper.ply").random(3))
+    assert not np.array_equal(a, variant_rng(1, "trim", "ios3d/001_upper.ply").random(3))
+    assert set(MESH_AUGMENTATIONS) == {"trim", "density"}
