@@ -1,6 +1,6 @@
 """Source transfer (issue [generalise]): train without a source, score that source.
 
-For every source of the manifest (or ``--sources``): the ``nn`` recipe is trained and selected
+For every source of the manifest (or ``--sources``): the ``nn`` recipe (or ``--variant two-level``) is trained and selected
 on the train and val splits of the *other* sources (``toothseg train --sources ...``, the
 numbering's arch model fitted on the same scans), and the whole pipeline is scored on the
 held-out source's val + test scans, which no part of that model has seen. Beside it, the
@@ -47,10 +47,10 @@ METRICS = {  # name → how one group of per-scan rows becomes one number
 
 
 def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cache: str | None, seed: int,
-                  augment: list[str]) -> Path:
-    """The ``nn`` model trained on ``sources`` only, with the mesh-level ``augment`` variants (reused
-    when already trained with this command)."""
-    opts = ["--data", str(root), "--out", str(model), "--variant", "nn",
+                  augment: list[str], variant: str = "nn") -> Path:
+    """The ``variant`` model trained on ``sources`` only, with the mesh-level ``augment`` variants
+    (reused when already trained with this command)."""
+    opts = ["--data", str(root), "--out", str(model), "--variant", variant,
             "--faces-per-scan", str(budget["faces_per_scan"]), "--seed", str(seed), "--sources", *sources]
     opts += ["--epochs", str(budget["epochs"])] if budget["epochs"] is not None else []
     opts += ["--augment", *augment] if augment else []
@@ -58,7 +58,7 @@ def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cac
     meta = model / "meta.json"
     if meta.is_file() and (model / ARCH_FILE).is_file() and json.loads(meta.read_text()).get("training_command") == command:
         return model
-    train_variant(root, model, variant="nn", cache_dir=cache, epochs=budget["epochs"],
+    train_variant(root, model, variant=variant, cache_dir=cache, epochs=budget["epochs"],
                   faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources,
                   augment=augment)
     fit_arch_model(root, sources=sources).save(model / ARCH_FILE)
@@ -87,20 +87,24 @@ def main() -> None:
                     help="model trained on every source (default: the bundled one; with --quick, trained here)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--augment", nargs="+", default=[], help="mesh-level augmentations (toothseg train --augment)")
+    ap.add_argument("--variant", default="nn", choices=["nn", "two-level"],
+                    help="recipe (toothseg train --variant); the in-source model is the bundled one of that name")
     args = ap.parse_args()
     root = args.data or find_shared_data()
     if root is None:
         raise SystemExit("no shared data (../shared/data or TOOTHSEG_DATA)")
     every = sorted({e.source for e in read_manifest(root)})
     budget = QUICK if args.quick else FULL
-    in_model = args.in_source_model
-    if in_model is None and (args.quick or args.augment):
-        in_model = trained_model(root, args.out / "all-sources", every, budget, args.cache, args.seed, args.augment)
+    in_model = args.in_source_model or (None if args.variant == "nn" else args.variant)
+    if args.in_source_model is None and (args.quick or args.augment):
+        in_model = trained_model(root, args.out / "all-sources", every, budget, args.cache, args.seed, args.augment,
+                                 args.variant)
     in_source = Segmenter(model=in_model)
     groups: dict[str, dict[str, list[dict]]] = {}
     for src in args.sources or every:
         others = [s for s in every if s != src]
-        model = trained_model(root, args.out / f"without-{src}", others, budget, args.cache, args.seed, args.augment)
+        model = trained_model(root, args.out / f"without-{src}", others, budget, args.cache, args.seed, args.augment,
+                              args.variant)
         items = SharedDataset(root, split=["val", "test"], source=src)
         held = accuracy(root, [], Segmenter(model=model), items=items)["rows"]
         ins = accuracy(root, [], in_source, items=items)["rows"]

@@ -14,7 +14,8 @@ Tables (Markdown, printed and written to ``OUT/compare.md``):
    user may feed: the files' own frames are consistent within a source); the peers trained with
    random rotations see these coordinates, the others (and toothseg) find their canonical frame;
 3. source transfer: each source's val + test scored by the model trained without it
-   (toothseg's from ``benchmarks/transfer.py`` in ``--toothseg-transfer``, the peers' in
+   (toothseg's from ``benchmarks/transfer.py`` in ``--toothseg-transfer`` and, for two-level, its
+   ``--variant two-level`` run in ``--two-level-transfer``; the peers' in
    ``PEERS/NAME/without-SRC``); a model not trained is a missing row, said under the table;
 4. seconds per 16k-face scan (shared ios3d/001_upper) and per 250k-face scan (synthetic arch),
    median of 3 runs after a warm-up, and the peak RSS while segmenting it (models loaded, the
@@ -198,6 +199,8 @@ def main() -> None:
     ap.add_argument("--peers", type=Path, default=None, help="folder of the peers' trained models (NAME/all, ...)")
     ap.add_argument("--toothseg-transfer", type=Path, default=None,
                     help="benchmarks/transfer.py's output folder (toothseg's without-SRC models)")
+    ap.add_argument("--two-level-transfer", type=Path, default=None,
+                    help="benchmarks/transfer.py --variant two-level's output folder")
     ap.add_argument("--data", type=Path, default=None, help="shared data folder (default: ../shared/data)")
     ap.add_argument("--no-speed", action="store_true", help="skip the timing table")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per method and case")
@@ -215,7 +218,8 @@ def main() -> None:
     rows: dict[str, dict] = json.loads(cache.read_text()) if cache.is_file() else {}
 
     methods: dict[str, tuple[str, str | None]] = {"toothseg": ("toothseg", None), "toothseg two-level": ("toothseg", "two-level")}
-    transfer: dict[str, dict[str, tuple[str, Path]]] = {"toothseg": {}}
+    transfer: dict[str, dict[str, tuple[str, Path]]] = {"toothseg": {}, "toothseg two-level": {}}
+    ours = {"toothseg": args.toothseg_transfer, "toothseg two-level": args.two_level_transfer}
     for name, module in PEERS.items():
         for suffix, label in (("", name), ("-rotate", f"{name} (random rotations)")):
             if args.peers and trained(args.peers / f"{module}{suffix}" / "all"):
@@ -223,8 +227,9 @@ def main() -> None:
         transfer[name] = {}
     sources = sorted({e.source for e in read_manifest(root)})
     for src in sources:
-        if args.toothseg_transfer and (args.toothseg_transfer / f"without-{src}" / "meta.json").is_file():
-            transfer["toothseg"][src] = ("toothseg", args.toothseg_transfer / f"without-{src}")
+        for name, folder in ours.items():
+            if folder and (folder / f"without-{src}" / "meta.json").is_file():
+                transfer[name][src] = ("toothseg", folder / f"without-{src}")
         for name, module in PEERS.items():
             if args.peers and trained(args.peers / module / f"without-{src}"):
                 transfer[name][src] = (module, args.peers / module / f"without-{src}")
@@ -253,7 +258,6 @@ def main() -> None:
             kind, model = by_src[src]
             held.setdefault(name, {})[src] = score(kind, str(model), items, rows, f"{name} without {src}")
             cache.write_text(json.dumps(rows, indent=1, default=float))
-    missing.append("toothseg two-level under transfer (its three held-out trainings, ~45 min each, not run)")
 
     parts = ["## Shared test (every method trained on the train split of all sources)\n", table(in_source, []),
              "\n## Shared test, every scan turned and moved at random (`turned`)\n", table(moved, []),
