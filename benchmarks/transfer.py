@@ -5,14 +5,15 @@ on the train and val splits of the *other* sources (``toothseg train --sources .
 numbering's arch model fitted on the same scans), and the whole pipeline is scored on the
 held-out source's val + test scans, which no part of that model has seen. Beside it, the
 in-source numbers: the model trained on every source with the same budget (the bundled model
-for the default budget, whose recipe it is; ``OUT/all-sources`` for ``--quick`` or ``--augment``;
+for the default budget, whose recipe it is; ``OUT/all-sources`` for ``--quick``, ``--augment`` or ``--no-feature-augment``;
 ``--in-source-model`` to give one) on the same source's test split, and on its val + test (val
 was that model's selection split: not held out). One Markdown table per metric: area accuracy (Eq. 12),
 teeth/gingiva, mean tooth IoU, FDI identification (pooled over teeth) and median DCD.
 
 Budgets: ``--quick`` (2 epochs per net, 500 faces per scan and epoch) for iterating on the
 recipe; the default is the bundled model's recipe. ``--augment trim`` (or ``density``) adds
-:mod:`toothseg.nets.meshaug`'s variants of every train scan to every model trained here. Models are written to ``OUT/without-SOURCE``
+:mod:`toothseg.nets.meshaug`'s variants of every train scan to every model trained here;
+``--no-feature-augment`` trains them without the feature-space augmentation (its ablation). Models are written to ``OUT/without-SOURCE``
 and reused when their ``meta.json`` has the same training command.
 
 Run: ``nice .venv/bin/python benchmarks/transfer.py --out /work/runs/transfer --cache /work/cache/features``
@@ -47,20 +48,21 @@ METRICS = {  # name → how one group of per-scan rows becomes one number
 
 
 def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cache: str | None, seed: int,
-                  augment: list[str], variant: str = "nn") -> Path:
+                  augment: list[str], variant: str = "nn", feature_augment: bool = True) -> Path:
     """The ``variant`` model trained on ``sources`` only, with the mesh-level ``augment`` variants
     (reused when already trained with this command)."""
     opts = ["--data", str(root), "--out", str(model), "--variant", variant,
             "--faces-per-scan", str(budget["faces_per_scan"]), "--seed", str(seed), "--sources", *sources]
     opts += ["--epochs", str(budget["epochs"])] if budget["epochs"] is not None else []
     opts += ["--augment", *augment] if augment else []
+    opts += [] if feature_augment else ["--no-feature-augment"]
     command = "toothseg train " + shlex.join(opts)
     meta = model / "meta.json"
     if meta.is_file() and (model / ARCH_FILE).is_file() and json.loads(meta.read_text()).get("training_command") == command:
         return model
     train_variant(root, model, variant=variant, cache_dir=cache, epochs=budget["epochs"],
                   faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources,
-                  augment=augment)
+                  augment=augment, feature_augment=feature_augment)
     fit_arch_model(root, sources=sources).save(model / ARCH_FILE)
     return model
 
@@ -87,6 +89,7 @@ def main() -> None:
                     help="model trained on every source (default: the bundled one; with --quick, trained here)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--augment", nargs="+", default=[], help="mesh-level augmentations (toothseg train --augment)")
+    ap.add_argument("--no-feature-augment", action="store_true", help="the feature-space augmentation's ablation")
     ap.add_argument("--variant", default="nn", choices=["nn", "two-level"],
                     help="recipe (toothseg train --variant); the in-source model is the bundled one of that name")
     args = ap.parse_args()
@@ -96,15 +99,16 @@ def main() -> None:
     every = sorted({e.source for e in read_manifest(root)})
     budget = QUICK if args.quick else FULL
     in_model = args.in_source_model or (None if args.variant == "nn" else args.variant)
-    if args.in_source_model is None and (args.quick or args.augment):
+    changed = bool(args.augment) or args.no_feature_augment  # the bundled recipe changed: train its in-source twin
+    if args.in_source_model is None and (args.quick or changed):
         in_model = trained_model(root, args.out / "all-sources", every, budget, args.cache, args.seed, args.augment,
-                                 args.variant)
+                                 args.variant, not args.no_feature_augment)
     in_source = Segmenter(model=in_model)
     groups: dict[str, dict[str, list[dict]]] = {}
     for src in args.sources or every:
         others = [s for s in every if s != src]
         model = trained_model(root, args.out / f"without-{src}", others, budget, args.cache, args.seed, args.augment,
-                              args.variant)
+                              args.variant, not args.no_feature_augment)
         items = SharedDataset(root, split=["val", "test"], source=src)
         held = accuracy(root, [], Segmenter(model=model), items=items)["rows"]
         ins = accuracy(root, [], in_source, items=items)["rows"]

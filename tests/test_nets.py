@@ -303,6 +303,12 @@ def test_cli_train_with_mesh_augmentation(tmp_path) -> None:
     assert m.meta["training_command"].endswith("--augment trim")
     assert len(list(cache.directory.glob("*.npy"))) == 5 + 3  # three trimmed train scans, no val variant
     assert main(["train", "--data", str(data), "--out", str(out), "--augment", "nope"]) == 2
+    plain = tmp_path / "plain"
+    assert main(["train", "--data", str(data), "--out", str(plain), "--epochs", "1", "--faces-per-scan", "300",
+                 "--cache", str(cache.directory), "--no-feature-augment"]) == 0
+    m = load_model(plain)
+    assert m.meta["feature_augment"] is False and m.meta["mesh_augment"] == []
+    assert m.meta["training_command"].endswith("--no-feature-augment")
 
 
 def test_cli_train_with_a_reviewed_folder(tmp_path) -> None:

@@ -97,6 +97,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--augment", nargs="+", default=[], choices=["trim", "density"], metavar="NAME",
                    help="add a variant of every train scan with its features recomputed: trim (gingiva cut "
                         "2-10 mm closer to the teeth), density (re-simplified to 0.5-1x its faces); default none")
+    t.add_argument("--no-feature-augment", action="store_true",
+                   help="train without the feature-space augmentation (mirror, frame error, scale, noise): the ablation")
     t.set_defaults(func=_cmd_train)
 
     # --- features -------------------------------------------------------------
@@ -301,11 +303,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     opts += ["--cache", str(args.cache)] if args.cache is not None else []
     opts += ["--sources", *args.sources] if args.sources is not None else []
     opts += ["--augment", *args.augment] if args.augment else []
+    opts += ["--no-feature-augment"] if args.no_feature_augment else []
     command = "toothseg train " + shlex.join(opts)
     train_variant(
         args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
         faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
-        sources=args.sources, augment=args.augment,
+        sources=args.sources, augment=args.augment, feature_augment=not args.no_feature_augment,
     )
     fit_arch_model(args.data, sources=args.sources).save(args.out / ARCH_FILE)  # the numbering's statistics, same scans
     print(args.out)

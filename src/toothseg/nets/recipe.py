@@ -174,6 +174,7 @@ def train_variant(
     eval_faces: int | None = EVAL_FACES,
     sources: Sequence[str] | None = None,
     augment: Sequence[str] = (),
+    feature_augment: bool = True,
 ) -> NetBundle:
     """Train ``variant`` on the train split of ``data`` (one or more data folders: shared data,
     reviewed folders), select on its val split,
@@ -182,12 +183,14 @@ def train_variant(
     that ran this) goes into ``meta.json``; ``prepared`` reuses the output of :func:`prepare`;
     ``eval_faces`` faces per val scan for the final accuracy (None: all); ``sources`` the
     manifest sources trained and selected on (None: all; the source-transfer protocol leaves one out);
-    ``augment`` the mesh-level variants added to every train scan (:data:`.meshaug.MESH_AUGMENTATIONS`)."""
+    ``augment`` the mesh-level variants added to every train scan (:data:`.meshaug.MESH_AUGMENTATIONS`);
+    ``feature_augment`` False trains without :class:`.augment.FeatureAugmenter` (the ablation)."""
     v = VARIANTS[variant]
     out = Path(out)
     coords = coord_columns()
     entries = SharedDataset(data, split=("train", "val"), source=sources).entries
-    scans = sorted(f"{e.split}:{e.source}:{e.file}" for e in entries) + [f"augment:{a}" for a in augment]
+    scans = sorted(f"{e.split}:{e.source}:{e.file}" for e in entries) + [f"augment:{a}" for a in augment] \
+        + ([] if feature_augment else ["no-feature-augment"])
     data_id = hashlib.sha1("\n".join(scans).encode()).hexdigest()[:16]  # resume only on the same scans
 
     def trainer(task: str, features_augment: FeatureAugmenter | None = None) -> Trainer:
@@ -211,7 +214,7 @@ def train_variant(
     normalizer, train, val = prepared
     normalizer.save(norm_file)
 
-    features_augment = FeatureAugmenter(normalizer)
+    features_augment = FeatureAugmenter(normalizer) if feature_augment else None
     nets, training = {}, {}
     for task in v.tasks:
         fitted = trainer(task, features_augment).fit(train, val)
@@ -224,7 +227,7 @@ def train_variant(
     bundle.meta = {
         "training_command": command,
         "git_commit": git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
-        "train_scans": len(train) // (1 + len(augment)), "mesh_augment": list(augment),
+        "train_scans": len(train) // (1 + len(augment)), "mesh_augment": list(augment), "feature_augment": feature_augment,
         "val_scans": len(val), "faces_per_scan": faces_per_scan,
         "sources": sorted({s.source for s in train}),
         "training": training, "total_seconds": time.perf_counter() - t_start,
