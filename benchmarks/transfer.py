@@ -78,10 +78,24 @@ def table(metric: str, groups: dict[str, dict[str, list[dict]]]) -> str:
     return "\n".join(out)
 
 
+def recipes_table(runs: list[Path]) -> str:
+    """One row per run folder (its ``transfer.json``) and source, pooled last: held-out val + test,
+    and in-source val + test after a slash, for teeth/gingiva, mean IoU and identification."""
+    names = ["teeth/gingiva", "mean tooth IoU", "FDI identification (pooled)", "area accuracy"]
+    out = ["| run | source | " + " | ".join(f"{n} held out / in source" for n in names) + " |", "|---|---|" + "---|" * len(names)]
+    for run in runs:
+        groups = json.loads((run / "transfer.json").read_text())["groups"]
+        groups["all (pooled)"] = {c: [r for g in groups.values() for r in g[c]] for c in next(iter(groups.values()))}
+        for src, g in groups.items():
+            cells = [f"{METRICS[n](g['held-out val+test']):.4f} / {METRICS[n](g['in-source val+test']):.4f}" for n in names]
+            out.append(f"| {run.name} | {src} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=None, help="shared data folder (default: ../shared/data)")
-    ap.add_argument("--out", type=Path, required=True, help="folder for the held-out models and transfer.json")
+    ap.add_argument("--out", type=Path, default=None, help="folder for the held-out models and transfer.json")
     ap.add_argument("--sources", nargs="+", default=None, help="sources to hold out (default: every one)")
     ap.add_argument("--quick", action="store_true", help="short training (2 epochs, 500 faces per scan)")
     ap.add_argument("--cache", default=None, help="feature cache folder")
@@ -92,10 +106,15 @@ def main() -> None:
     ap.add_argument("--no-feature-augment", action="store_true", help="the feature-space augmentation's ablation")
     ap.add_argument("--variant", default="nn", choices=["nn", "two-level"],
                     help="recipe (toothseg train --variant); the in-source model is the bundled one of that name")
+    ap.add_argument("--recipes", nargs="+", type=Path, default=None, metavar="OUT",
+                    help="only print one table comparing earlier runs' OUT/transfer.json (recipes side by side)")
     args = ap.parse_args()
+    if args.recipes:
+        print(recipes_table(args.recipes))
+        return
     root = args.data or find_shared_data()
-    if root is None:
-        raise SystemExit("no shared data (../shared/data or TOOTHSEG_DATA)")
+    if root is None or args.out is None:
+        raise SystemExit("needs --out and the shared data (../shared/data or TOOTHSEG_DATA)")
     every = sorted({e.source for e in read_manifest(root)})
     budget = QUICK if args.quick else FULL
     in_model = args.in_source_model or (None if args.variant == "nn" else args.variant)
