@@ -207,7 +207,7 @@ def prepare_dataset(split: str | list[str], sources: list[str] | None = None, ro
     out = []
     for i in track(range(n), description=f"cells of {n} {split} scans", total=n, transient=True):
         e = ds.entries[i]
-        path = ds._where[i] / e.file
+        path = ds.path(i)
         f = None if cache is None else Path(cache) / f"{_key(path, n_cells)}.npz"
         if f is not None and f.is_file():
             out.append(_load(f, e.file, e.source))

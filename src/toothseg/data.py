@@ -174,7 +174,11 @@ class SharedDataset(Sequence[Item]):
     def __len__(self) -> int:
         return len(self.entries)
 
+    def path(self, i: int) -> Path:
+        """The file of scan ``i``."""
+        return self._where[i] / self.entries[i].file
+
     def __getitem__(self, i: int) -> Item:  # type: ignore[override]
         e = self.entries[i]
-        scan = read_scan(self._where[i] / e.file)
+        scan = read_scan(self.path(i))
         return Item(e.file, scan.mesh, scan.face_labels, e.jaw, e.source, e.split)
