@@ -20,16 +20,17 @@ import hashlib
 import os
 import subprocess
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from ..data import SharedDataset
+from ..data import Item, SharedDataset
 from ..errors import InputError
 from ..features import FeatureCache, FeatureNormalizer, fit_normalizer
+from ..mesh import Mesh
 from ..orient import canonical_frame
 from .augment import FeatureAugmenter, coord_columns
 from .meshaug import MESH_AUGMENTATIONS, variant_rng
@@ -85,7 +86,7 @@ def _canonical_items(root: DataFolders, split: str, sources: Sequence[str] | Non
         yield item, canonical_frame(item.mesh).apply(item.mesh)
 
 
-def _variants(item, augment: Sequence[str], seed: int):
+def _variants(item: Item, augment: Sequence[str], seed: int) -> Iterator[tuple[str, Mesh, np.ndarray]]:
     """``(name, mesh, labels)`` of a scan and of its mesh-level variants (:mod:`.meshaug`), in their
     own canonical frames (a trimmed scan finds its frame again, as a user's would)."""
     yield item.name, canonical_frame(item.mesh).apply(item.mesh), np.asarray(item.labels, dtype=np.int64)
