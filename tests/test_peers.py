@@ -215,6 +215,16 @@ def test_train_writes_model_curves_meta_and_load_segments(tmp_path):
     saved = json.loads((out / "meta.json").read_text())
     assert saved["model"] == "MeshSegNet" and saved["prep_version"] == C.PREP_VERSION
     assert saved["val_accuracy"] == max(r["val_accuracy"] for r in curves) == meta["val_accuracy"]
+    # two epochs, then two more by --resume: the same curves and weights as four epochs in one run
+    kw = dict(threads=1, train_cells=scans, val_cells=scans[:1], overrides={"batch_size": 2, "n_cells": 300}, command="test")
+    train.train("meshsegnet", tmp_path / "four", epochs=4, **kw)
+    train.train("meshsegnet", out, epochs=4, resume=True, **kw)
+    four, resumed = (json.loads((d / "curves.json").read_text()) for d in (tmp_path / "four", out))
+    assert [r["epoch"] for r in resumed] == [1, 2, 3, 4]
+    assert np.allclose([r["loss"] for r in resumed], [r["loss"] for r in four], rtol=1e-5)
+    assert json.loads((out / "meta.json").read_text())["resumed_after_epoch"] == 2
+    with pytest.raises(ValueError, match="another run"):
+        train.train("meshsegnet", out, epochs=5, resume=True, seed=1, **kw)
     seg = train.load(out)
     labels, jaw = seg.segment(small[1].mesh)  # no labels given
     assert labels.shape == (small[1].mesh.n_faces,) and jaw == "lower"

@@ -12,7 +12,7 @@ One loop for every model module (``meshsegnet``, ``dgcnn``) with the interface o
 Run (from the repository root)::
 
     python benchmarks/peers/train.py --model meshsegnet --out DIR --epochs N [--sources S ...]
-        [--rotate] [--seed 0] [--threads 2] [--limit N] [--data ROOT] [--param key=value ...]
+        [--rotate] [--seed 0] [--threads 2] [--limit N] [--data ROOT] [--param key=value ...] [--resume]
 
 Every epoch: each train scan once, as ``n_cells`` sampled cells (:func:`cells.sample_cells`), in
 batches of ``batch_size`` scans, Adam; then the val scans on all their cells (argmax, no
@@ -93,12 +93,15 @@ def train(
     model_name: str, out: Path, epochs: int | None = None, sources: list[str] | None = None, rotate: bool = False,
     seed: int = 0, threads: int = 2, limit: int | None = None, root: Path | None = None,
     params: dict | None = None, train_cells: list[Cells] | None = None, val_cells: list[Cells] | None = None,
-    command: str | None = None, overrides: dict | None = None,
+    command: str | None = None, overrides: dict | None = None, resume: bool = False,
 ) -> dict:
     """Train ``model_name`` and write ``out``/model.pt, curves.json, meta.json; returns meta.
 
     ``train_cells``/``val_cells`` replace the shared scans (tests: synthetic arches).
     ``overrides`` replace entries of the module's ``TRAINING`` (lr, batch_size, n_cells, ...).
+    ``resume``: continue from ``out``/checkpoint.pt (written after every epoch: weights, optimiser,
+    schedule, random states, curves) up to ``epochs``; a checkpoint of another run (model, parameters,
+    training, sources, rotation, seed) is refused with a ValueError.
     """
     from rich.console import Console
     from rich.progress import Progress
@@ -130,14 +133,29 @@ def train(
     }
     curves: list[dict] = []
     best = -1.0
-    t_start = time.perf_counter()
+    ckpt = out / "checkpoint.pt"
+    same = ("model", "params", "training", "rotate", "seed", "sources", "n_train", "n_val", "prep_version")
+    if resume and ckpt.is_file():
+        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        differ = [k for k in same if state["meta"][k] != meta[k]]
+        if differ:
+            raise ValueError(f"{ckpt}: written by another run ({', '.join(differ)} differ)")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        if sched is not None:
+            sched.load_state_dict(state["scheduler"])
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        curves, best = state["curves"], state["best"]
+        meta |= {k: state["meta"][k] for k in ("best_epoch", "val_accuracy")} | {"resumed_after_epoch": len(curves)}
+    t_start = time.perf_counter() - sum(r["seconds"] for r in curves)  # seconds of the epochs already done
     bs, n_cells = int(tp["batch_size"]), int(tp["n_cells"])
     n_batches = max(1, (len(train_cells) + bs - 1) // bs)
     if n_batches > 1 and len(train_cells) % bs == 1:
         n_batches -= 1  # a last batch of one scan joins the one before (batch norm over scans needs two)
     with Progress(console=console, transient=True) as progress:
-        task = progress.add_task("training", total=epochs * n_batches)
-        for epoch in range(1, epochs + 1):
+        task = progress.add_task("training", total=epochs * n_batches, completed=len(curves) * n_batches)
+        for epoch in range(len(curves) + 1, epochs + 1):
             t0 = time.perf_counter()
             model.train()
             order = rng.permutation(len(train_cells))
@@ -161,6 +179,9 @@ def train(
                 meta["best_epoch"], meta["val_accuracy"] = epoch, acc
             meta["seconds"] = time.perf_counter() - t_start
             meta["epochs_done"] = epoch
+            torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                        "scheduler": None if sched is None else sched.state_dict(), "rng": rng.bit_generator.state,
+                        "torch_rng": torch.get_rng_state(), "curves": curves, "best": best, "meta": meta}, ckpt)
             (out / "curves.json").write_text(json.dumps(curves, indent=1))
             (out / "meta.json").write_text(json.dumps(meta, indent=1))
             progress.console.print(f"epoch {epoch:4d}  loss {curves[-1]['loss']:.4f}  val acc {acc:.4f}  {secs:.1f} s")
@@ -227,10 +248,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data", type=Path, default=None, help="shared data folder (default: find_shared_data)")
     ap.add_argument("--param", type=_param, action="append", default=[], help="build() parameter key=value")
     ap.add_argument("--train", type=_param, action="append", default=[], help="TRAINING override key=value (lr, batch_size, n_cells)")
+    ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt up to --epochs")
     a = ap.parse_args(argv)
     cmd = " ".join(shlex.quote(x) for x in [sys.executable, *sys.argv])
     meta = train(a.model, a.out, a.epochs, a.sources, a.rotate, a.seed, a.threads, a.limit, a.data,
-                 dict(a.param), command=cmd, overrides=dict(a.train))
+                 dict(a.param), command=cmd, overrides=dict(a.train), resume=a.resume)
     print(json.dumps({k: meta[k] for k in ("model", "best_epoch", "val_accuracy", "seconds")}))
 
 
