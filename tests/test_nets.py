@@ -311,7 +311,7 @@ def test_cli_train_with_mesh_augmentation(tmp_path) -> None:
     assert m.meta["training_command"].endswith("--no-feature-augment")
 
 
-def test_cli_train_with_a_reviewed_folder(tmp_path) -> None:
+def test_cli_train_with_a_reviewed_folder(tmp_path, capsys) -> None:
     """`toothseg train --data SHARED --data REVIEWED`: the reviewed folder's scans whose summary row
     says reviewed = yes join the train split as source 'reviewed'; the others are left out."""
     from toothseg.batch import SUMMARY, Row, write_summary
@@ -345,4 +345,12 @@ def test_cli_train_with_a_reviewed_folder(tmp_path) -> None:
     assert m.meta["train_scans"] == 4 and m.meta["val_scans"] == 2 and m.meta["sources"] == ["reviewed", "synth"]
     assert m.meta["training_command"].startswith(f"toothseg train --data {data} --data {reviewed} --out {out}")
     assert main(["train", "--data", str(reviewed), "--out", str(tmp_path / "m2")]) == 2  # no val scans
+    # a reviewed copy of a val scan (segmented, corrected, marked reviewed) is refused before any training
+    from toothseg.io import read_scan
+
+    val = read_scan(data / "synth/003_lower.ply")
+    write_ply(reviewed / "r0.ply", val.mesh, val.face_labels)
+    capsys.readouterr()
+    assert main(["train", "--data", str(data), "--data", str(reviewed), "--out", str(tmp_path / "m4")]) == 2
+    assert "reviewed copy of the val/test scan synth/003_lower.ply" in capsys.readouterr().err
     assert main(["train", "--data", str(data), "--data", str(tmp_path), "--out", str(tmp_path / "m3")]) == 2

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..data import Item, SharedDataset
+from ..data import REVIEWED, Item, SharedDataset
 from ..errors import InputError
 from ..features import FeatureCache, FeatureNormalizer, fit_normalizer
 from ..mesh import Mesh
@@ -133,6 +133,26 @@ def git_commit() -> str | None:
     return (out.stdout.strip() or None) if out.returncode == 0 else None
 
 
+def _fingerprint(mesh: Mesh) -> tuple:
+    """Faces, area and area-weighted centroid, rounded: the same scan read from another file."""
+    a = mesh.face_areas
+    c = (mesh.face_centroids * a[:, None]).sum(axis=0) / max(a.sum(), 1e-12)
+    return (mesh.n_faces, round(float(a.sum()), 1), *np.round(c, 2).tolist())
+
+
+def _refuse_held_out_copies(root: list[Path]) -> None:
+    """An :class:`~toothseg.errors.InputError` when a reviewed train scan is a copy of a shared val or
+    test scan (a user who segmented and reviewed those would train on what selects and scores the model)."""
+    reviewed = SharedDataset(root, source=REVIEWED)
+    if not reviewed.entries:
+        return
+    held = {_fingerprint(it.mesh): it.name for it in SharedDataset(root, split=["val", "test"])}
+    for i, item in enumerate(reviewed):
+        if (name := held.get(_fingerprint(item.mesh))) is not None:
+            raise InputError(f"{reviewed.path(i)}: a reviewed copy of the val/test scan {name}; training on it would "
+                             "leak it into model selection and scoring (remove its reviewed mark or the folder)")
+
+
 def prepare(
     data: DataFolders, cache_dir: str | Path | None = None, seed: int = 0,
     normalizer: FeatureNormalizer | None = None, progress: bool = True, sources: Sequence[str] | None = None,
@@ -148,6 +168,7 @@ def prepare(
     for split in ("train", "val"):
         if not SharedDataset(root, split=split, source=sources).entries:
             raise InputError(f"{lists}: no scans{of} in the {split} split (training needs train scans and val scans)")
+    _refuse_held_out_copies(root)
     unknown = sorted(set(augment) - set(MESH_AUGMENTATIONS))
     if unknown:
         raise InputError(f"unknown mesh augmentation {', '.join(unknown)} (known: {', '.join(MESH_AUGMENTATIONS)})")
