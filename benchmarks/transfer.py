@@ -105,7 +105,8 @@ def main() -> None:
     ap.add_argument("--augment", nargs="+", default=[], help="mesh-level augmentations (toothseg train --augment)")
     ap.add_argument("--no-feature-augment", action="store_true", help="the feature-space augmentation's ablation")
     ap.add_argument("--variant", default="nn", choices=["nn", "two-level"],
-                    help="recipe (toothseg train --variant); the in-source model is the bundled one of that name")
+                    help="recipe (toothseg train --variant); the in-source model is the bundled one of that name "
+                         "(the bundled two-level was trained on the 130 ios3d + msn train scans, before teeth3ds16k's)")
     ap.add_argument("--recipes", nargs="+", type=Path, default=None, metavar="OUT",
                     help="only print one table comparing earlier runs' OUT/transfer.json (recipes side by side)")
     args = ap.parse_args()

@@ -222,6 +222,8 @@ def test_train_writes_model_curves_meta_and_load_segments(tmp_path):
     four, resumed = (json.loads((d / "curves.json").read_text()) for d in (tmp_path / "four", out))
     assert [r["epoch"] for r in resumed] == [1, 2, 3, 4]
     assert np.allclose([r["loss"] for r in resumed], [r["loss"] for r in four], rtol=1e-5)
+    last = [torch.load(d / "checkpoint.pt", weights_only=False)["model"] for d in (tmp_path / "four", out)]
+    assert all(torch.allclose(last[0][k].float(), last[1][k].float(), atol=1e-5) for k in last[0])
     assert json.loads((out / "meta.json").read_text())["resumed_after_epoch"] == 2
     with pytest.raises(ValueError, match="another run"):
         train.train("meshsegnet", out, epochs=5, resume=True, seed=1, **kw)

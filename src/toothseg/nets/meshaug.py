@@ -19,6 +19,7 @@ so it does not depend on the order or the set of scans.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -31,6 +32,8 @@ __all__ = ["MeshTransform", "TrimGingiva", "Resimplify", "MESH_AUGMENTATIONS", "
 
 
 class MeshTransform(Protocol):
+    """``(mesh, labels, rng) -> (variant mesh, its labels)``."""
+
     def __call__(self, mesh: Mesh, labels: np.ndarray, rng: np.random.Generator) -> tuple[Mesh, np.ndarray]: ...
 
 
@@ -68,7 +71,7 @@ class Resimplify:
         return small, (labels if small is mesh else backproject(mesh, small, labels))
 
 
-MESH_AUGMENTATIONS: dict[str, type] = {"trim": TrimGingiva, "density": Resimplify}
+MESH_AUGMENTATIONS: dict[str, Callable[[], MeshTransform]] = {"trim": TrimGingiva, "density": Resimplify}
 """Name (``toothseg train --augment NAME``) → transform class (default parameters)."""
 
 
