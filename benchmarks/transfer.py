@@ -14,7 +14,9 @@ Budgets: ``--quick`` (2 epochs per net, 500 faces per scan and epoch) for iterat
 recipe; the default is the bundled model's recipe. ``--augment trim`` (or ``density``) adds
 :mod:`toothseg.nets.meshaug`'s variants of every train scan to every model trained here;
 ``--no-feature-augment`` trains them without the feature-space augmentation (its ablation). Models are written to ``OUT/without-SOURCE``
-and reused when their ``meta.json`` has the same training command.
+and reused when their ``meta.json`` has the same training command; ``--resume`` continues stopped trainings from
+their checkpoints (a long one can be spread over sessions), ``--train-only`` trains the held-out models and stops
+(``benchmarks/peers/compare.py`` scores them).
 
 Run: ``nice .venv/bin/python benchmarks/transfer.py --out /work/runs/transfer --cache /work/cache/features``
 """
@@ -48,9 +50,9 @@ METRICS = {  # name → how one group of per-scan rows becomes one number
 
 
 def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cache: str | None, seed: int,
-                  augment: list[str], variant: str = "nn", feature_augment: bool = True) -> Path:
+                  augment: list[str], variant: str = "nn", feature_augment: bool = True, resume: bool = False) -> Path:
     """The ``variant`` model trained on ``sources`` only, with the mesh-level ``augment`` variants
-    (reused when already trained with this command)."""
+    (reused when already trained with this command; ``resume``: a stopped training continues from its checkpoints)."""
     opts = ["--data", str(root), "--out", str(model), "--variant", variant,
             "--faces-per-scan", str(budget["faces_per_scan"]), "--seed", str(seed), "--sources", *sources]
     opts += ["--epochs", str(budget["epochs"])] if budget["epochs"] is not None else []
@@ -62,7 +64,7 @@ def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cac
         return model
     train_variant(root, model, variant=variant, cache_dir=cache, epochs=budget["epochs"],
                   faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources,
-                  augment=augment, feature_augment=feature_augment)
+                  augment=augment, feature_augment=feature_augment, resume=resume)
     fit_arch_model(root, sources=sources).save(model / ARCH_FILE)
     return model
 
@@ -107,6 +109,9 @@ def main() -> None:
     ap.add_argument("--variant", default="nn", choices=["nn", "two-level"],
                     help="recipe (toothseg train --variant); the in-source model is the bundled one of that name "
                          "(the bundled two-level was trained on the 130 ios3d + msn train scans, before teeth3ds16k's)")
+    ap.add_argument("--resume", action="store_true", help="continue stopped held-out trainings from their checkpoints")
+    ap.add_argument("--train-only", action="store_true",
+                    help="train the held-out models and stop (for benchmarks/peers/compare.py, which scores them)")
     ap.add_argument("--recipes", nargs="+", type=Path, default=None, metavar="OUT",
                     help="only print one table comparing earlier runs' OUT/transfer.json (recipes side by side)")
     args = ap.parse_args()
@@ -118,17 +123,22 @@ def main() -> None:
         raise SystemExit("needs --out and the shared data (../shared/data or TOOTHSEG_DATA)")
     every = sorted({e.source for e in read_manifest(root)})
     budget = QUICK if args.quick else FULL
+    if args.train_only:
+        for src in args.sources or every:
+            print(trained_model(root, args.out / f"without-{src}", [s for s in every if s != src], budget, args.cache,
+                                args.seed, args.augment, args.variant, not args.no_feature_augment, args.resume))
+        return
     in_model = args.in_source_model or (None if args.variant == "nn" else args.variant)
     changed = bool(args.augment) or args.no_feature_augment  # the bundled recipe changed: train its in-source twin
     if args.in_source_model is None and (args.quick or changed):
         in_model = trained_model(root, args.out / "all-sources", every, budget, args.cache, args.seed, args.augment,
-                                 args.variant, not args.no_feature_augment)
+                                 args.variant, not args.no_feature_augment, args.resume)
     in_source = Segmenter(model=in_model)
     groups: dict[str, dict[str, list[dict]]] = {}
     for src in args.sources or every:
         others = [s for s in every if s != src]
         model = trained_model(root, args.out / f"without-{src}", others, budget, args.cache, args.seed, args.augment,
-                              args.variant, not args.no_feature_augment)
+                              args.variant, not args.no_feature_augment, args.resume)
         items = SharedDataset(root, split=["val", "test"], source=src)
         held = accuracy(root, [], Segmenter(model=model), items=items)["rows"]
         ins = accuracy(root, [], in_source, items=items)["rows"]
