@@ -22,7 +22,8 @@ Tables (Markdown, printed and written to ``OUT/compare.md``):
    warm-up's peak forgotten: ``/proc/self/clear_refs``), each method and case in its own subprocess.
 
 Per-scan rows are kept in ``OUT/rows.json`` keyed by method, model (its ``meta.json``'s hash) and
-scan, so a rerun scores only what is new.
+scan, so a rerun scores only what is new; ``--only METHOD ...`` scores (and tables) only those methods,
+``--tables test turned transfer`` (default all) only those tables.
 
 Run: ``nice .venv/bin/python benchmarks/peers/compare.py --out /work/runs/peers/compare
 --peers /work/runs/peers --toothseg-transfer /work/runs/transfer``
@@ -202,6 +203,10 @@ def main() -> None:
     ap.add_argument("--two-level-transfer", type=Path, default=None,
                     help="benchmarks/transfer.py --variant two-level's output folder")
     ap.add_argument("--data", type=Path, default=None, help="shared data folder (default: ../shared/data)")
+    ap.add_argument("--only", nargs="+", default=None, metavar="METHOD",
+                    help='score only these methods (e.g. "toothseg two-level"); the tables then hold only their rows')
+    ap.add_argument("--tables", nargs="+", default=["test", "turned", "transfer"], choices=["test", "turned", "transfer"],
+                    help="which accuracy tables to score (default: all three)")
     ap.add_argument("--no-speed", action="store_true", help="skip the timing table")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per method and case")
     ap.add_argument("--time", nargs=3, metavar=("KIND", "MODEL", "CASE"), help=argparse.SUPPRESS)
@@ -233,23 +238,26 @@ def main() -> None:
         for name, module in PEERS.items():
             if args.peers and trained(args.peers / module / f"without-{src}"):
                 transfer[name][src] = (module, args.peers / module / f"without-{src}")
+    if args.only:
+        methods = {k: v for k, v in methods.items() if k in args.only}
+        transfer = {k: v for k, v in transfer.items() if k in args.only}
 
     test = list(SharedDataset(root, split="test"))
     in_source: dict[str, dict[str, list[dict]]] = {}
-    for name, (kind, model) in methods.items():
+    for name, (kind, model) in (methods.items() if "test" in args.tables else ()):
         rs = score(kind, model, test, rows, f"{name}, shared test")
         cache.write_text(json.dumps(rows, indent=1, default=float))
         in_source[name] = {src: [r for r in rs if r["source"] == src] for src in sources}
     test_turned = turned(test)
     moved: dict[str, dict[str, list[dict]]] = {}
-    for name, (kind, model) in methods.items():
+    for name, (kind, model) in (methods.items() if "turned" in args.tables else ()):
         if name != "toothseg two-level":  # the same front end as toothseg's default
             rs = score(kind, model, test_turned, rows, f"{name}, shared test turned")
             cache.write_text(json.dumps(rows, indent=1, default=float))
             moved[name] = {src: [r for r in rs if r["source"] == src] for src in sources}
     held: dict[str, dict[str, list[dict]]] = {}
     missing = []
-    for name, by_src in transfer.items():
+    for name, by_src in (transfer.items() if "transfer" in args.tables else ()):
         for src in sources:
             if src not in by_src:
                 missing.append(f"{name} without {src}")
@@ -259,11 +267,12 @@ def main() -> None:
             held.setdefault(name, {})[src] = score(kind, str(model), items, rows, f"{name} without {src}")
             cache.write_text(json.dumps(rows, indent=1, default=float))
 
-    parts = ["## Shared test (every method trained on the train split of all sources)\n", table(in_source, []),
-             "\n## Shared test, every scan turned and moved at random (`turned`)\n", table(moved, []),
-             "\n## Source transfer (each source's val + test, model trained without that source)\n", table(held, missing)]
+    sections = {"test": ("Shared test (every method trained on the train split of all sources)", in_source, []),
+                "turned": ("Shared test, every scan turned and moved at random (`turned`)", moved, []),
+                "transfer": ("Source transfer (each source's val + test, model trained without that source)", held, missing)}
+    parts = [f"## {head}\n\n{table(res, miss)}\n" for key, (head, res, miss) in sections.items() if key in args.tables]
     if not args.no_speed:
-        parts += ["\n## Speed and memory (this CPU, 2 threads)\n", speed_table(methods, args.repeats)]
+        parts.append(f"## Speed and memory (this CPU, 2 threads)\n\n{speed_table(methods, args.repeats)}\n")
     text = "\n".join(parts) + "\n"
     (args.out / "compare.md").write_text(text)
     print(text)
