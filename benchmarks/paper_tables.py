@@ -48,7 +48,7 @@ from toothseg.data import Item, SharedDataset
 from toothseg.errors import InputError
 from toothseg.features import FeatureCache, FeatureNormalizer, fit_normalizer
 from toothseg.fdi import tooth_type
-from toothseg.io.atomic import atomic_path
+from toothseg.io.atomic import write_text_atomic
 from toothseg.mesh import Mesh
 from toothseg.metrics import cut_discrepancy, cut_distances, face_accuracy, teeth_gingiva_accuracy
 from toothseg.nets import NetBundle, default_model_dir, load_model, teeth_type_probabilities
@@ -694,8 +694,7 @@ def write_section(results_md: Path, section: str) -> None:
         text = head + block + rest.split(MARK_END, 1)[1].lstrip("\n")
     else:
         text = text.rstrip("\n") + "\n\n" + block
-    with atomic_path(results_md) as tmp:
-        tmp.write_text(text)
+    write_text_atomic(results_md, text)
 
 
 # --- main -----------------------------------------------------------------------------------
@@ -741,8 +740,7 @@ def main(argv: list[str] | None = None) -> int:
             data = RUNNERS[exp](ctx)
             res = {"budget": ctx.budget.name, "command": command, "commit": git_commit() or "unknown",
                    "seconds": time.perf_counter() - t0, "date": time.strftime("%Y-%m-%d %H:%M"), "data": data}
-            with atomic_path(folder / f"{exp}.json") as tmp:
-                tmp.write_text(json.dumps(res, indent=1, default=float) + "\n")
+            write_text_atomic(folder / f"{exp}.json", json.dumps(res, indent=1, default=float) + "\n")
             log(f"{exp} done in {res['seconds'] / 60:.1f} min")
     except InputError as e:
         print(f"paper_tables: error: {e}", file=sys.stderr)

@@ -32,6 +32,7 @@ import numpy as np
 
 from segment import COUNTS, accuracy
 from toothseg.data import SharedDataset, find_shared_data, read_manifest
+from toothseg.io.atomic import write_text_atomic
 from toothseg.nets.recipe import train_variant
 from toothseg.numbering import ARCH_FILE, fit_arch_model
 from toothseg.pipeline import Segmenter
@@ -123,29 +124,33 @@ def main() -> None:
         raise SystemExit("needs --out and the shared data (../shared/data or TOOTHSEG_DATA)")
     every = sorted({e.source for e in read_manifest(root)})
     budget = QUICK if args.quick else FULL
+
+    def train(folder: str, sources: list[str]) -> Path:
+        return trained_model(root, args.out / folder, sources, budget, args.cache, args.seed, args.augment,
+                             args.variant, not args.no_feature_augment, args.resume)
+
+    def held_out(src: str) -> Path:
+        return train(f"without-{src}", [s for s in every if s != src])
+
     if args.train_only:
         for src in args.sources or every:
-            print(trained_model(root, args.out / f"without-{src}", [s for s in every if s != src], budget, args.cache,
-                                args.seed, args.augment, args.variant, not args.no_feature_augment, args.resume))
+            print(held_out(src))
         return
     in_model = args.in_source_model or (None if args.variant == "nn" else args.variant)
     changed = bool(args.augment) or args.no_feature_augment  # the bundled recipe changed: train its in-source twin
     if args.in_source_model is None and (args.quick or changed):
-        in_model = trained_model(root, args.out / "all-sources", every, budget, args.cache, args.seed, args.augment,
-                                 args.variant, not args.no_feature_augment, args.resume)
+        in_model = train("all-sources", every)
     in_source = Segmenter(model=in_model)
     groups: dict[str, dict[str, list[dict]]] = {}
     for src in args.sources or every:
-        others = [s for s in every if s != src]
-        model = trained_model(root, args.out / f"without-{src}", others, budget, args.cache, args.seed, args.augment,
-                              args.variant, not args.no_feature_augment, args.resume)
+        model = held_out(src)
         items = SharedDataset(root, split=["val", "test"], source=src)
         held = accuracy(root, [], Segmenter(model=model), items=items)["rows"]
         ins = accuracy(root, [], in_source, items=items)["rows"]
         groups[src] = {"held-out val+test": held, "in-source val+test": ins,
                        "in-source test": [r for r in ins if r["split"] == "test"]}
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "transfer.json").write_text(json.dumps({"budget": budget, "groups": groups}, indent=1, default=float))
+        write_text_atomic(args.out / "transfer.json", json.dumps({"budget": budget, "groups": groups}, indent=1, default=float))
     pooled = {c: [r for g in groups.values() for r in g[c]] for c in next(iter(groups.values()))}
     groups["all (pooled)"] = pooled
     for metric in METRICS:

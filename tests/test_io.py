@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from toothseg.errors import InputError
-from toothseg.io import read_scan, write_mesh, write_ply, write_tooth_meshes
+from toothseg.io import read_scan, write_mesh, write_ply, write_text_atomic, write_tooth_meshes
 from toothseg.labels import face_to_vertex, vertex_to_face
 from toothseg.mesh import Mesh
 
@@ -225,3 +225,19 @@ def test_outputs_have_ordinary_permissions(tmp_path: Path) -> None:
     umask = os.umask(0)
     os.umask(umask)
     assert p.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_write_text_atomic_replaces_whole_or_leaves_the_old_file(tmp_path, monkeypatch):
+    target = tmp_path / "sub" / "out.json"
+    write_text_atomic(target, "first é")
+    assert target.read_text(encoding="utf-8") == "first é"
+
+    def fail(self, *a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(type(target), "write_text", fail)
+    with pytest.raises(OSError, match="disk full"):
+        write_text_atomic(target, "second")
+    monkeypatch.undo()
+    assert target.read_text(encoding="utf-8") == "first é"
+    assert [p.name for p in target.parent.iterdir()] == ["out.json"]  # no temporary file left

@@ -49,6 +49,7 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).parent))
 
 from toothseg.data import Item, SharedDataset, find_shared_data, read_manifest  # noqa: E402
+from toothseg.io.atomic import write_text_atomic  # noqa: E402
 from toothseg.mesh import Mesh  # noqa: E402
 from toothseg.metrics import TOOTH_ERRORS, evaluate  # noqa: E402
 
@@ -239,25 +240,25 @@ def main() -> None:
             if args.peers and trained(args.peers / module / f"without-{src}"):
                 transfer[name][src] = (module, args.peers / module / f"without-{src}")
     if args.only:
+        if unknown := set(args.only) - set(methods) - set(transfer):
+            raise SystemExit(f"--only: no such method (or not trained): {', '.join(sorted(unknown))}")
         methods = {k: v for k, v in methods.items() if k in args.only}
         transfer = {k: v for k, v in transfer.items() if k in args.only}
-
+    if "transfer" not in args.tables:
+        transfer = {}
     test = list(SharedDataset(root, split="test"))
-    in_source: dict[str, dict[str, list[dict]]] = {}
-    for name, (kind, model) in (methods.items() if "test" in args.tables else ()):
-        rs = score(kind, model, test, rows, f"{name}, shared test")
-        cache.write_text(json.dumps(rows, indent=1, default=float))
-        in_source[name] = {src: [r for r in rs if r["source"] == src] for src in sources}
-    test_turned = turned(test)
-    moved: dict[str, dict[str, list[dict]]] = {}
-    for name, (kind, model) in (methods.items() if "turned" in args.tables else ()):
-        if name != "toothseg two-level":  # the same front end as toothseg's default
-            rs = score(kind, model, test_turned, rows, f"{name}, shared test turned")
-            cache.write_text(json.dumps(rows, indent=1, default=float))
-            moved[name] = {src: [r for r in rs if r["source"] == src] for src in sources}
+    shared: dict[str, dict[str, dict[str, list[dict]]]] = {"test": {}, "turned": {}}  # table → method → source → rows
+    for case in [c for c in shared if c in args.tables]:
+        items = test if case == "test" else turned(test)
+        for name, (kind, model) in methods.items():
+            if case == "turned" and name == "toothseg two-level":  # the same front end as toothseg's default
+                continue
+            rs = score(kind, model, items, rows, f"{name}, shared {case}")
+            write_text_atomic(cache, json.dumps(rows, indent=1, default=float))
+            shared[case][name] = {src: [r for r in rs if r["source"] == src] for src in sources}
     held: dict[str, dict[str, list[dict]]] = {}
     missing = []
-    for name, by_src in (transfer.items() if "transfer" in args.tables else ()):
+    for name, by_src in transfer.items():
         for src in sources:
             if src not in by_src:
                 missing.append(f"{name} without {src}")
@@ -265,16 +266,16 @@ def main() -> None:
             items = list(SharedDataset(root, split=["val", "test"], source=src))
             kind, model = by_src[src]
             held.setdefault(name, {})[src] = score(kind, str(model), items, rows, f"{name} without {src}")
-            cache.write_text(json.dumps(rows, indent=1, default=float))
+            write_text_atomic(cache, json.dumps(rows, indent=1, default=float))
 
-    sections = {"test": ("Shared test (every method trained on the train split of all sources)", in_source, []),
-                "turned": ("Shared test, every scan turned and moved at random (`turned`)", moved, []),
+    sections = {"test": ("Shared test (every method trained on the train split of all sources)", shared["test"], []),
+                "turned": ("Shared test, every scan turned and moved at random (`turned`)", shared["turned"], []),
                 "transfer": ("Source transfer (each source's val + test, model trained without that source)", held, missing)}
     parts = [f"## {head}\n\n{table(res, miss)}\n" for key, (head, res, miss) in sections.items() if key in args.tables]
     if not args.no_speed:
         parts.append(f"## Speed and memory (this CPU, 2 threads)\n\n{speed_table(methods, args.repeats)}\n")
     text = "\n".join(parts) + "\n"
-    (args.out / "compare.md").write_text(text)
+    write_text_atomic(args.out / "compare.md", text)
     print(text)
 
 

@@ -37,7 +37,7 @@ from scipy.special import logsumexp
 
 from .errors import reading
 from .fdi import JAWS, Jaw, fdi_from, jaw_of, left_sign
-from .io.atomic import atomic_path
+from .io.atomic import write_text_atomic
 from .mesh import Mesh
 from .nets.predict import BUNDLED, default_model_dir
 from .teeth import segment_instances
@@ -488,8 +488,7 @@ class ArchModel:
         """Write parameters and learned statistics as JSON."""
         doc = {"params": self.params(),
                "stats": {j: {k: v.tolist() for k, v in s.items()} for j, s in self.stats_.items()}}
-        with atomic_path(path) as tmp:
-            tmp.write_text(json.dumps(doc))
+        write_text_atomic(path, json.dumps(doc))
         return Path(path)
 
     @classmethod

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .fdi import GINGIVA, TOOTH_NAMES, colors, quadrant, tooth_type
-from .io import atomic_path
+from .io import write_text_atomic
 from .mesh import Mesh
 
 __all__ = ["MAX_DISPLAY_FACES", "label_name", "viewer_html", "write_viewer"]
@@ -119,6 +119,5 @@ def write_viewer(path: str | os.PathLike, mesh: Mesh, labels: np.ndarray, confid
     """Write :func:`viewer_html` to ``path`` atomically; returns the path."""
     page = viewer_html(mesh, labels, confidence, title, max_faces)
     target = Path(path)
-    with atomic_path(target) as tmp:
-        tmp.write_text(page, encoding="utf-8")
+    write_text_atomic(target, page)
     return target

@@ -16,14 +16,14 @@ import numpy as np
 from ..errors import InputError
 from ..fdi import Jaw, is_valid, jaw_of
 from ..mesh import Mesh
-from .atomic import atomic_path
+from .atomic import atomic_path, write_text_atomic
 from .ply import read_ply, write_ply
 from .teeth3ds import instances_from_labels, read_teeth3ds_json, write_teeth3ds_json
 from .trimesh_formats import read_trimesh_format, write_trimesh_format
 
 __all__ = [
     "Scan", "READ_FORMATS", "read_scan", "read_mesh", "write_mesh", "write_ply",
-    "write_teeth3ds_json", "write_tooth_meshes", "instances_from_labels", "atomic_path",
+    "write_teeth3ds_json", "write_tooth_meshes", "instances_from_labels", "atomic_path", "write_text_atomic",
 ]
 
 READ_FORMATS = (".ply", ".obj", ".stl", ".off")

@@ -16,7 +16,7 @@ from ..errors import InputError
 from ..fdi import Jaw
 from ..labels import face_to_vertex, vertex_to_face
 from ..mesh import Mesh
-from .atomic import atomic_path
+from .atomic import write_text_atomic
 
 __all__ = ["read_teeth3ds_json", "write_teeth3ds_json", "instances_from_labels"]
 
@@ -59,6 +59,5 @@ def write_teeth3ds_json(
         "instances": instances_from_labels(vl).astype(int).tolist(),
         "face_labels": np.asarray(face_labels).astype(int).tolist(),
     } | (review or {})
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(doc))
+    write_text_atomic(path, json.dumps(doc))
     return Path(path)
