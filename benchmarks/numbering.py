@@ -53,9 +53,9 @@ def record(splits: list[str], limit: int | None, turned: bool = False) -> list[d
     if turned:
         pipeline.canonical_frame = lambda m: Frame(np.diag([-1.0, 1.0, -1.0, 1.0]) @ frame(m).matrix, "intraoral")
 
-    def spy(self, mesh, inst, type_probs, jaw_prior=None, jaw=None):
+    def spy(self, mesh, inst, type_probs, jaw_prior=None, jaw=None, crowns=None):
         seen.append((mesh, np.asarray(inst).copy(), np.asarray(type_probs), jaw_prior))
-        return original(self, mesh, inst, type_probs, jaw_prior=jaw_prior, jaw=jaw)
+        return original(self, mesh, inst, type_probs, jaw_prior=jaw_prior, jaw=jaw, crowns=crowns)
 
     numbering.ArchModel.number = spy
     try:

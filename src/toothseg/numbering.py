@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,8 @@ from .fdi import JAWS, Jaw, fdi_from, jaw_of, left_sign
 from .io.atomic import write_text_atomic
 from .mesh import Mesh
 from .nets.predict import BUNDLED, default_model_dir
-from .teeth import segment_instances
+from .crowns import MIRROR_CLASS, CrownClassifier, chain_tangents, crown_class
+from .teeth import arch_order, arch_parameter, segment_instances
 
 __all__ = [
     "ARCH_FILE", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE", "REVIEW_THRESHOLD",
@@ -94,13 +95,15 @@ class TeethDescriptors:
     ``ids`` (K,) instance ids; ``centroid`` (K, 3) area-weighted, canonical frame; ``size`` (K, 4)
     mesiodistal and buccolingual breadth, crown height (mm) and √area; ``type_prob`` (K, 8)
     area-weighted mean type probabilities; ``weight`` (K,) area over the median instance area,
-    at most 1 (a fragment's evidence counts less)."""
+    at most 1 (a fragment's evidence counts less); ``crown_prob`` (K, 33) the crown network's class
+    probabilities (:data:`toothseg.crowns.CROWN_FDI`), or None."""
 
     ids: np.ndarray
     centroid: np.ndarray
     size: np.ndarray
     type_prob: np.ndarray
     weight: np.ndarray
+    crown_prob: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -108,63 +111,43 @@ class TeethDescriptors:
     def reversed(self) -> "TeethDescriptors":
         """The chain read from its other end (the same teeth and places)."""
         return TeethDescriptors(self.ids[::-1], self.centroid[::-1], self.size[::-1], self.type_prob[::-1],
-                                self.weight[::-1])
+                                self.weight[::-1], None if self.crown_prob is None else self.crown_prob[::-1])
 
     def mirrored(self) -> "TeethDescriptors":
-        """Left and right swapped: x negated and the chain reversed."""
+        """Left and right swapped: x negated, the chain reversed, the crowns' sides swapped."""
         c = self.centroid[::-1] * np.array([-1.0, 1.0, 1.0])
-        return TeethDescriptors(self.ids[::-1], c, self.size[::-1], self.type_prob[::-1], self.weight[::-1])
+        crown = None if self.crown_prob is None else self.crown_prob[::-1][:, MIRROR_CLASS]
+        return TeethDescriptors(self.ids[::-1], c, self.size[::-1], self.type_prob[::-1], self.weight[::-1], crown)
 
 
-def describe_teeth(mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray | None = None) -> TeethDescriptors:
+def describe_teeth(mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray | None = None,
+                   crowns: CrownClassifier | None = None) -> TeethDescriptors:
     """Descriptors of the instances ``inst`` (F,) (0 = gingiva) of a canonical-frame mesh.
 
     The mesiodistal direction of a tooth is the chain's direction through it (from the previous
     to the next tooth's centroid), the buccolingual one its perpendicular in the occlusal plane;
     breadths and height are extents of the face centroids. ``type_probs`` (F, 8) may be None
-    (ground truth: uniform)."""
+    (ground truth: uniform); with ``crowns``, each instance is also read by the crown network."""
     inst = np.asarray(inst, dtype=np.int64)
     k = int(inst.max()) + 1 if inst.size else 1
     a = mesh.face_areas
     area = np.bincount(inst, weights=a, minlength=k)
-    ids = np.flatnonzero(area > 0)
-    ids = ids[ids > 0]
-    c = mesh.face_centroids
+    ids, cent = arch_order(mesh, inst)
     w = np.maximum(area, 1e-300)
-    cent = np.stack([np.bincount(inst, weights=a * c[:, d], minlength=k) / w for d in range(3)], axis=1)[ids]
-    order = np.argsort(arch_parameter(cent[:, :2], area[ids]), kind="stable")
-    ids, cent = ids[order], cent[order]
     if type_probs is None:
         tp = np.full((len(ids), 8), 1.0 / 8)
     else:
         p = np.asarray(type_probs, dtype=np.float64)
         tp = np.stack([np.bincount(inst, weights=a * p[:, t], minlength=k) for t in range(8)], 1)[ids] / w[ids, None]
+    c = mesh.face_centroids
     size = np.zeros((len(ids), 4))
-    for j, i in enumerate(ids):
-        nxt, prv = cent[min(j + 1, len(ids) - 1), :2], cent[max(j - 1, 0), :2]
-        md = nxt - prv if len(ids) > 1 else np.array([1.0, 0.0])
-        md = md / max(np.linalg.norm(md), 1e-12)
+    for j, (i, md) in enumerate(zip(ids, chain_tangents(cent[:, :2]))):
         pts = c[inst == i]
         u, v = pts[:, :2] @ md, pts[:, :2] @ np.array([-md[1], md[0]])
         size[j] = [np.ptp(u), np.ptp(v), np.ptp(pts[:, 2]), np.sqrt(area[i])]
     med = np.median(area[ids]) if len(ids) else 1.0
-    return TeethDescriptors(ids, cent, size, tp, np.minimum(1.0, area[ids] / med))
-
-
-def arch_parameter(xy: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """(K,) position of K tooth centroids along the arch: arc length (mm, from the −x end) of their
-    nearest point on the parabola ``y = c0 + c1 x + c2 x²`` fitted to them (weighted least squares).
-    A tooth pushed out of the arch (palatally, buccally) keeps its place between its neighbours,
-    which an angle around a centre or the x order would not give it. Fewer than 3 teeth: x."""
-    if len(xy) < 3:
-        return xy[:, 0].astype(np.float64)
-    sw = np.sqrt(np.asarray(weights, dtype=np.float64))
-    coef = np.linalg.lstsq(np.c_[np.ones(len(xy)), xy[:, 0], xy[:, 0] ** 2] * sw[:, None], xy[:, 1] * sw, rcond=None)[0]
-    xs = np.linspace(xy[:, 0].min() - 15.0, xy[:, 0].max() + 15.0, 2001)
-    curve = np.c_[xs, coef[0] + coef[1] * xs + coef[2] * xs ** 2]
-    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))]
-    nearest = np.argmin(((xy[:, None, :] - curve[None]) ** 2).sum(-1), axis=1)
-    return arc[nearest]
+    crown = crowns.predict_proba(mesh, inst, ids, cent) if crowns is not None and len(ids) else None
+    return TeethDescriptors(ids, cent, size, tp, np.minimum(1.0, area[ids] / med), crown)
 
 
 def _gauss_logpdf(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -232,6 +215,7 @@ class ArchModel:
     end_weight : share of the missing-tooth cost charged for the positions before the first and
         after the last instance (0: a scan may stop anywhere, as a partial arch does).
     type_weight : weight of the type network's log-probabilities against the geometric terms.
+    crown_weight : weight of the crown network's log-probabilities (:mod:`toothseg.crowns`).
     shrink : pseudo-count pulling each learned covariance toward its pooled (or composed) prior.
     p_min : floor of the pooled type probabilities.
     shift_sd : the least prior spread (mm) of the arch's shift in x (the frame's x = 0 off the midline).
@@ -239,12 +223,13 @@ class ArchModel:
     """
 
     def __init__(self, outlier: float = 0.02, repeat: float = np.log(1e-3), end_weight: float = 0.5,
-                 type_weight: float = 1.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
+                 type_weight: float = 1.0, crown_weight: float = 1.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
                  review_threshold: float = REVIEW_THRESHOLD) -> None:
         self.outlier = outlier
         self.repeat = repeat
         self.end_weight = end_weight
         self.type_weight = type_weight
+        self.crown_weight = crown_weight
         self.shrink = shrink
         self.p_min = p_min
         self.shift_sd = shift_sd
@@ -264,7 +249,8 @@ class ArchModel:
             d = describe_teeth(mesh, np.where(lab > 0, lab, 0))
             pos = fdi_position(jaw, d.ids)
             order = np.argsort(pos, kind="stable")
-            d = TeethDescriptors(d.ids[order], d.centroid[order], d.size[order], d.type_prob[order], d.weight[order])
+            d = replace(d, ids=d.ids[order], centroid=d.centroid[order], size=d.size[order],
+                        type_prob=d.type_prob[order], weight=d.weight[order])
             pos = pos[order]
             chains[jaw] += [(pos, d), (N_POS - 1 - pos[::-1], d.mirrored())]
         self.stats_ = {j: self._fit_jaw(chains[j]) for j in JAWS if chains[j]}
@@ -344,11 +330,14 @@ class ArchModel:
         lp = -0.5 * (((a - 1.0) / sd_scale) ** 2 + (b / sd_b) ** 2)
         return a, b, lp - logsumexp(lp)
 
-    def _emissions(self, d: TeethDescriptors, st: dict[str, np.ndarray], scale: np.ndarray,
+    def _emissions(self, d: TeethDescriptors, st: dict[str, np.ndarray], jaw: Jaw, scale: np.ndarray,
                    shift: np.ndarray) -> np.ndarray:
-        """(G, K, 16) log-likelihood of each instance at each position, per arch hypothesis."""
+        """(G, K, 16) log-likelihood of each instance at each position, per arch hypothesis: its
+        pooled face types, its crown's class (the position's FDI number of ``jaw``), size and place."""
         t = POS_TYPE
         lt = np.log(np.maximum(d.type_prob[:, t - 1], self.p_min)) * self.type_weight
+        if d.crown_prob is not None:
+            lt = lt + np.log(np.maximum(d.crown_prob[:, crown_class(position_fdi(jaw))], self.p_min)) * self.crown_weight
         ls = _gauss_logpdf(d.size[:, None, None, :], st["size_mean"][t][None], st["size_cov"][t][None])
         ls = _robust(logsumexp(ls + np.log(st["size_weight"][t])[None], axis=-1), self.outlier, np.log(1e-4))
         mu = scale[:, None, None] * st["x_mean"][None, None] + shift[:, None, None]
@@ -392,7 +381,7 @@ class ArchModel:
         (:meth:`_arch_grid`) summed out (the Viterbi path is that of the best hypothesis)."""
         st = self.stats_[jaw]
         scale, shift, lp = self._arch_grid(st, partial)
-        em = self._emissions(d, st, scale, shift)  # (G, K, 16)
+        em = self._emissions(d, st, jaw, scale, shift)  # (G, K, 16)
         tr = self._transitions(d, st)
         start, end = self._ends(st, partial)
         k, g = len(d), len(scale)
@@ -428,7 +417,7 @@ class ArchModel:
         for angle in np.arange(_PARTIAL_TURNS) * 2 * np.pi / _PARTIAL_TURNS:
             c, si = np.cos(angle), np.sin(angle)
             cent = d.centroid @ np.array([[c, si, 0.0], [-si, c, 0.0], [0.0, 0.0, 1.0]])
-            turned = TeethDescriptors(d.ids, cent, d.size, d.type_prob, d.weight)
+            turned = replace(d, centroid=cent)
             path, joint, post, log_z = self._chain(turned, jaw, partial=True)
             runs.append((path, joint, post, log_z))
             path, joint, post, log_z = self._chain(turned.reversed(), jaw, partial=True)
@@ -454,12 +443,12 @@ class ArchModel:
         path, joint = (part[0], lp + part[1]) if lp + part[1] > lf + full[1] else (full[0], lf + full[1])
         return path, joint, (1 - w) * full[2] + w * part[2], log_z
 
-    def number(self, mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray,
-               jaw_prior: float | None = None, jaw: Jaw | None = None) -> Numbering:
+    def number(self, mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray, jaw_prior: float | None = None,
+               jaw: Jaw | None = None, crowns: CrownClassifier | None = None) -> Numbering:
         """Number the instances ``inst`` (F,) of a canonical-frame mesh from (F, 8) type
-        probabilities: both jaws scored (``jaw_prior`` = P(upper) from the geometry, default
-        0.5) unless ``jaw`` is given."""
-        d = describe_teeth(mesh, inst, type_probs)
+        probabilities and, with ``crowns``, the crown network's reading of each instance: both
+        jaws scored (``jaw_prior`` = P(upper) from the geometry, default 0.5) unless ``jaw`` is given."""
+        d = describe_teeth(mesh, inst, type_probs, crowns)
         if len(d) == 0:
             j = jaw or ("upper" if (jaw_prior or 0.5) >= 0.5 else "lower")
             return Numbering(np.zeros(mesh.n_faces, np.int64), j, 1.0, np.zeros(0, np.int64), np.zeros(0), 1.0, False)
@@ -476,12 +465,13 @@ class ArchModel:
         lut = np.zeros(int(np.asarray(inst).max()) + 1, dtype=np.int64)
         lut[d.ids] = fdi
         return Numbering(lut[np.asarray(inst, dtype=np.int64)], best, p_jaw, fdi,
-                         post[np.arange(len(d)), path] * p_jaw, conf, conf < self.review_threshold, d.ids)
+                         np.clip(post[np.arange(len(d)), path] * p_jaw, 0.0, 1.0), conf,
+                         conf < self.review_threshold, d.ids)
 
     # ------------------------------------------------------------------ storage
     def params(self) -> dict:
         return {"outlier": self.outlier, "repeat": self.repeat, "end_weight": self.end_weight,
-                "type_weight": self.type_weight, "shrink": self.shrink, "p_min": self.p_min, "shift_sd": self.shift_sd,
+                "type_weight": self.type_weight, "crown_weight": self.crown_weight, "shrink": self.shrink, "p_min": self.p_min, "shift_sd": self.shift_sd,
                 "review_threshold": self.review_threshold}
 
     def save(self, path: str | Path) -> Path:
@@ -529,13 +519,16 @@ def fit_arch_model(data: str | Path | Sequence[str | Path], split: str = "train"
 
 
 def number_teeth(model: ArchModel, mesh: Mesh, type_labels: np.ndarray, type_probs: np.ndarray,
-                 jaw_prior: float | None = None, jaw: Jaw | None = None) -> Numbering:
+                 jaw_prior: float | None = None, jaw: Jaw | None = None,
+                 crowns: CrownClassifier | None = None) -> Numbering:
     """Instances of a type labelling (:func:`toothseg.teeth.segment_instances`) numbered by
     ``model``. The sticky split needs a jaw (its teeth's breadths) before the model has chosen
     one: the given ``jaw``, else the prior's; if the model then chooses the other jaw, the split
-    is redone with that jaw's breadths and the teeth numbered again."""
+    is redone with that jaw's breadths and the teeth numbered again. ``crowns``: the crown network
+    (:meth:`ArchModel.number`)."""
     guess = jaw or ("upper" if (0.5 if jaw_prior is None else jaw_prior) >= 0.5 else "lower")
-    num = model.number(mesh, segment_instances(mesh, type_labels, type_probs, guess), type_probs, jaw_prior, jaw)
+    num = model.number(mesh, segment_instances(mesh, type_labels, type_probs, guess), type_probs, jaw_prior, jaw, crowns)
     if num.jaw != guess:
-        num = model.number(mesh, segment_instances(mesh, type_labels, type_probs, num.jaw), type_probs, jaw_prior, jaw)
+        num = model.number(mesh, segment_instances(mesh, type_labels, type_probs, num.jaw), type_probs, jaw_prior, jaw,
+                           crowns)
     return num

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .crowns import CrownClassifier, load_crown_model
 from .errors import InputError
 from .fdi import Jaw, fdi_from, left_sign
 from .features import compute_features
@@ -88,6 +89,9 @@ class Segmenter:
         tooth (the others cannot become teeth in the graph cut except at its margins).
     arch : the whole-arch numbering model (:class:`toothseg.numbering.ArchModel`), a model
         directory holding one, or None: the one stored with ``model`` (else the bundled default's).
+    crowns : the crown network (:class:`toothseg.crowns.CrownClassifier`), a model directory
+        holding one, None: the one stored with ``model`` (else the bundled default's), or False: none
+        (the numbering from the face types alone).
     """
 
     def __init__(
@@ -100,6 +104,7 @@ class Segmenter:
         refine: bool = True,
         min_tooth_prob: float = 0.02,
         arch: ArchModel | str | Path | None = None,
+        crowns: CrownClassifier | str | Path | bool | None = None,
     ) -> None:
         self.model = model
         self.target_faces = target_faces
@@ -109,6 +114,7 @@ class Segmenter:
         self.refine = refine
         self.min_tooth_prob = min_tooth_prob
         self.arch = arch
+        self.crowns = crowns
 
     def _bundle(self) -> NetBundle:
         if not isinstance(self.model, NetBundle):
@@ -120,6 +126,14 @@ class Segmenter:
             where = self.arch if self.arch is not None else self.model
             self.arch = load_arch_model(where if not isinstance(where, NetBundle) else None)
         return self.arch
+
+    def _crowns(self) -> CrownClassifier | None:
+        if self.crowns is False:
+            return None
+        if not isinstance(self.crowns, CrownClassifier):
+            where = self.crowns if self.crowns not in (None, True) else self.model
+            self.crowns = load_crown_model(where if not isinstance(where, NetBundle) else None) or False
+        return self.crowns or None
 
     def segment(
         self,
@@ -175,7 +189,7 @@ class Segmenter:
         types = LabelOptimizer(lam=self.lam_types).fit_predict(small, p9, free=teeth)
 
         step("numbering")
-        num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given)
+        num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given, crowns=self._crowns())
         jaw_, fdi_small = num.jaw, num.labels
         classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
         side = small.face_centroids[:, 0] * left_sign(jaw_) > 0

@@ -37,6 +37,8 @@ __all__ = [
     "split_sticky",
     "segment_instances",
     "fdi_probabilities",
+    "arch_parameter",
+    "arch_order",
 ]
 
 #: mean longest breadth (mm) per tooth type 1..8 (index 0 unused) over the 130 scans of the shared
@@ -272,3 +274,34 @@ def fdi_probabilities(
     q = np.asarray(type_probs, dtype=np.float64)[:, tooth_type(teeth) - 1] * side
     q = q / np.maximum(q.sum(axis=1, keepdims=True), 1e-300)
     return classes, np.concatenate([(1.0 - pt)[:, None], pt[:, None] * q], axis=1)
+
+
+def arch_parameter(xy: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(K,) position of K tooth centroids along the arch: arc length (mm, from the −x end) of their
+    nearest point on the parabola ``y = c0 + c1 x + c2 x²`` fitted to them (weighted least squares).
+    A tooth pushed out of the arch (palatally, buccally) keeps its place between its neighbours,
+    which an angle around a centre or the x order would not give it. Fewer than 3 teeth: x."""
+    if len(xy) < 3:
+        return xy[:, 0].astype(np.float64)
+    sw = np.sqrt(np.asarray(weights, dtype=np.float64))
+    coef = np.linalg.lstsq(np.c_[np.ones(len(xy)), xy[:, 0], xy[:, 0] ** 2] * sw[:, None], xy[:, 1] * sw, rcond=None)[0]
+    xs = np.linspace(xy[:, 0].min() - 15.0, xy[:, 0].max() + 15.0, 2001)
+    curve = np.c_[xs, coef[0] + coef[1] * xs + coef[2] * xs ** 2]
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))]
+    nearest = np.argmin(((xy[:, None, :] - curve[None]) ** 2).sum(-1), axis=1)
+    return arc[nearest]
+
+
+def arch_order(mesh: Mesh, inst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The instance ids of ``inst`` (F,) (0 = gingiva) in arch order (:func:`arch_parameter`, −x end
+    first) and their (K, 3) area-weighted centroids."""
+    inst = np.asarray(inst, dtype=np.int64)
+    k = int(inst.max()) + 1 if inst.size else 1
+    a, c = mesh.face_areas, mesh.face_centroids
+    area = np.bincount(inst, weights=a, minlength=k)
+    ids = np.flatnonzero(area > 0)
+    ids = ids[ids > 0]
+    w = np.maximum(area, 1e-300)
+    cent = np.stack([np.bincount(inst, weights=a * c[:, d], minlength=k) / w for d in range(3)], axis=1)[ids]
+    order = np.argsort(arch_parameter(cent[:, :2], area[ids]), kind="stable")
+    return ids[order], cent[order]

@@ -1,0 +1,110 @@
+"""The crown network (toothseg.crowns): frames, clouds, augmentation, training, storage, and its
+place in the chain model's emissions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toothseg.crowns import (
+    CROWN_FDI, MIRROR_CLASS, N_CLASSES, CrownAugment, CrownClassifier, chain_tangents, crown_class, crown_pools,
+    local_frames, load_crown_model, plain_cloud,
+)
+from toothseg.fdi import mirror
+from toothseg.numbering import ArchModel, describe_teeth
+from toothseg.synth import make_arch
+from toothseg.teeth import arch_order
+
+
+@pytest.fixture(scope="module")
+def arches():
+    return [make_arch(jaw, n_faces=8000, seed=s) for s in (1, 2) for jaw in ("upper", "lower")]
+
+
+def test_classes_and_mirror():
+    assert CROWN_FDI[0] == 0 and len(CROWN_FDI) == N_CLASSES == 33
+    assert crown_class(CROWN_FDI).tolist() == list(range(33))
+    assert crown_class(np.array([0, 9, 55])).tolist() == [0, 0, 0]  # gingiva, nonsense, deciduous number
+    assert CROWN_FDI[MIRROR_CLASS].tolist() == mirror(CROWN_FDI).tolist()
+
+
+def test_local_frames_point_buccally(arches):
+    """y of every tooth's frame points away from the arch's inside (the arch centre lies lingual)."""
+    a = arches[0]
+    ids, cent = arch_order(a.mesh, a.labels)
+    rot = local_frames(chain_tangents(cent[:, :2]))
+    assert np.allclose(rot @ rot.transpose(0, 2, 1), np.eye(3), atol=1e-9)
+    assert np.allclose(np.linalg.det(rot), 1.0)
+    inside = np.array([0.0, cent[:, 1].min() + 0.5 * np.ptp(cent[:, 1])])  # between molars and incisors
+    outward = cent[:, :2] - inside
+    assert np.all(np.einsum("kd,kd->k", rot[:, 1, :2], outward) > 0)
+
+
+def test_pools_and_augmented_clouds(arches):
+    a = arches[0]
+    pools = crown_pools(a.mesh, a.labels, negatives=2, seed=0)
+    teeth = [p for p in pools if p.cls > 0]
+    assert sorted(CROWN_FDI[[p.cls for p in teeth]].tolist()) == sorted(a.teeth)
+    assert sum(p.cls == 0 for p in pools) == 2
+    p = teeth[3]
+    assert np.all(p.signed[p.kind == 0] <= 0) and np.all(p.signed[p.kind > 0] > 0)
+    rng = np.random.default_rng(0)
+    c = plain_cloud(p, 256, rng)
+    assert c.shape == (6, 256) and np.abs(c[:3].mean(1)).max() < 0.1  # centred (units of 10 mm)
+    assert np.allclose(np.linalg.norm(c[3:], axis=0), 1.0, atol=1e-5)
+    no_mirror = CrownAugment(mirror_p=0.0)
+    always = CrownAugment(mirror_p=1.0)
+    assert no_mirror(p, 256, np.random.default_rng(1))[1] == p.cls
+    assert always(p, 256, np.random.default_rng(1))[1] == MIRROR_CLASS[p.cls] != p.cls
+
+
+@pytest.fixture(scope="module")
+def tiny(arches):
+    """A small crown network trained for a few epochs on three synthetic arches."""
+    train = [p for a in arches[:3] for p in crown_pools(a.mesh, a.labels, seed=0)]
+    return CrownClassifier(n_points=128, epochs=12, batch_size=16, seed=0).fit(train * 4, train, progress=False)
+
+
+def test_training_learns_the_crowns(tiny, arches):
+    """The classifier's types on a held-out synthetic arch beat chance (1/8) by far."""
+    a = arches[3]
+    ids, cent = arch_order(a.mesh, a.labels)
+    p = tiny.predict_proba(a.mesh, a.labels, ids, cent)
+    assert p.shape == (len(ids), N_CLASSES) and np.allclose(p.sum(1), 1.0, atol=1e-5)
+    pred = CROWN_FDI[p.argmax(1)]
+    assert np.mean(pred % 10 == ids % 10) > 0.4
+    assert tiny.history_ and "val_acc" in tiny.history_[-1]
+
+
+def test_save_load_round_trip(tiny, arches, tmp_path):
+    a = arches[3]
+    ids, cent = arch_order(a.mesh, a.labels)
+    tiny.save(tmp_path)
+    back = load_crown_model(tmp_path)
+    assert back.params() == tiny.params()
+    assert np.allclose(back.predict_proba(a.mesh, a.labels, ids, cent), tiny.predict_proba(a.mesh, a.labels, ids, cent))
+
+
+class _Oracle:
+    """A crown 'network' that knows the truth (one-hot on each instance's own FDI number)."""
+
+    def predict_proba(self, mesh, inst, ids, centroids):
+        p = np.full((len(ids), N_CLASSES), 1e-6)
+        p[np.arange(len(ids)), crown_class(ids)] = 1.0
+        return p / p.sum(1, keepdims=True)
+
+
+def test_crowns_carry_the_numbering():
+    """With face types that say nothing and the place terms of a model fitted on full arches, a
+    closed-space arch (first premolars gone, the front moved back) is numbered right only with
+    the crowns' evidence."""
+    scans = [make_arch(j, n_faces=6000, seed=20 + s) for s in range(3) for j in ("upper", "lower")]
+    model = ArchModel().fit([(a.mesh, a.labels) for a in scans])
+    a = make_arch("upper", n_faces=6000, seed=9, missing=(14, 24))
+    flat = np.full((a.mesh.n_faces, 8), 1.0 / 8)
+    with_crowns = model.number(a.mesh, a.labels, flat, jaw="upper", crowns=_Oracle())
+    assert np.array_equal(with_crowns.labels, a.labels)
+    d = describe_teeth(a.mesh, a.labels, flat, _Oracle())
+    assert d.crown_prob.shape == (len(d), N_CLASSES)
+    m = d.mirrored()
+    assert np.array_equal(CROWN_FDI[m.crown_prob.argmax(1)], mirror(d.ids[::-1]))
