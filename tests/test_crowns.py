@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from toothseg.crowns import (
-    CROWN_FDI, MIRROR_CLASS, N_CLASSES, CrownAugment, CrownClassifier, chain_tangents, crown_class, crown_pools,
-    local_frames, load_crown_model, plain_cloud,
+    CROWN_FDI, MIRROR_CLASS, N_CLASSES, CrownAugment, CrownClassifier, chain_tangents, crown_candidates, crown_class,
+    crown_pools, local_frames, load_crown_model, plain_cloud, recover_crowns,
 )
 from toothseg.fdi import mirror
 from toothseg.numbering import ArchModel, describe_teeth
@@ -108,3 +108,36 @@ def test_crowns_carry_the_numbering():
     assert d.crown_prob.shape == (len(d), N_CLASSES)
     m = d.mirrored()
     assert np.array_equal(CROWN_FDI[m.crown_prob.argmax(1)], mirror(d.ids[::-1]))
+
+
+class _SaysMolar:
+    """A crown 'network' that reads every region as an upper left third molar, P = ``p``."""
+
+    def __init__(self, p: float) -> None:
+        self.p = p
+
+    def predict_proba(self, mesh, inst, ids, centroids, tangents=None):
+        out = np.zeros((len(ids), N_CLASSES))
+        out[:, 0] = 1.0 - self.p
+        out[:, crown_class(np.array([28]))[0]] = self.p
+        return out
+
+
+def test_missed_crown_recovered_or_flagged():
+    """A tooth the label optimisation left gingiva, its faces 0.3 likely tooth: a candidate; made a
+    tooth (of the network's type) when the crown network is sure, counted unresolved when unsure,
+    left alone when it says gingiva."""
+    a = make_arch("upper", n_faces=6000, seed=4, third_molars=True)
+    types = np.where(a.labels > 0, a.labels % 10, 0)
+    lost = a.labels == 28
+    types[lost] = 0
+    p_tooth = np.where(a.labels > 0, 0.95, 0.02)
+    p_tooth[lost] = 0.3
+    cand = crown_candidates(a.mesh, types, p_tooth)
+    assert cand.max() == 1 and np.all(cand[lost] == 1) and not cand[~lost].any()
+    sure, n = recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth)
+    assert n == 0 and np.all(sure[lost] == 8) and np.array_equal(sure[~lost], types[~lost])
+    unsure, n = recover_crowns(_SaysMolar(0.3), a.mesh, types, p_tooth)
+    assert n == 1 and np.array_equal(unsure, types)
+    gum, n = recover_crowns(_SaysMolar(0.05), a.mesh, types, p_tooth)
+    assert n == 0 and np.array_equal(gum, types)

@@ -36,10 +36,35 @@ def _positive(text: str) -> int:
     return n
 
 
+class _Version(argparse.Action):
+    """``--version``: print the installed package's version and exit (looked up only when asked)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print the version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *args) -> NoReturn:
+        from . import __version__
+
+        print(f"{parser.prog} {__version__}")
+        parser.exit()
+
+
+def _millimetres(text: str) -> float:
+    """argparse type: a finite distance of at least 0 (mm)."""
+    try:
+        mm = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a distance in mm, not {text!r}") from None
+    if not 0 <= mm < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite distance of at least 0, not {text}")
+    return mm
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="toothseg", description=__doc__.splitlines()[0])
     debug_help = "show the traceback of an unexpected error"
     p.add_argument("--debug", action="store_true", help=debug_help)
+    p.add_argument("--version", action=_Version)
     sub = p.add_subparsers(dest="command", required=True)
 
     # --- demo -----------------------------------------------------------------
@@ -74,6 +99,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("pred", type=Path, help="predicted labels: PLY with face 'label', or OBJ + Teeth3DS JSON")
     e.add_argument("gt", type=Path, help="ground-truth labels on the same mesh (same formats)")
     e.add_argument("--json", action="store_true", help="print JSON (nan/inf as null) instead of tables")
+    e.add_argument("--border-band", type=_millimetres, default=0.5, metavar="MM",
+                   help="also report teeth/gingiva accuracy with the faces within MM of the ground-truth tooth "
+                        "border left out (teeth_gingiva_accuracy_border_band; default 0.5, 0: none left out)")
     e.set_defaults(func=_cmd_evaluate)
 
     # --- train ----------------------------------------------------------------
@@ -99,6 +127,9 @@ def _parser() -> argparse.ArgumentParser:
                         "2-10 mm closer to the teeth), density (re-simplified to 0.5-1x its faces); default none")
     t.add_argument("--no-feature-augment", action="store_true",
                    help="train without the feature-space augmentation (mirror, frame error, scale, noise): the ablation")
+    t.add_argument("--crown-epochs", type=_positive, default=30, help="epochs of the crown network (default 30)")
+    t.add_argument("--only-crowns", action="store_true",
+                   help="keep the face networks already in --out; refit the chain model and train the crown network")
     t.set_defaults(func=_cmd_train)
 
     # --- features -------------------------------------------------------------
@@ -272,7 +303,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .metrics import evaluate_files, report_tables, to_json
 
-    result = evaluate_files(args.pred, args.gt)
+    result = evaluate_files(args.pred, args.gt, args.border_band)
     if args.json:
         print(to_json(result))
     else:
@@ -287,6 +318,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     import shlex
 
+    from .crowns import fit_crown_model
     from .nets.recipe import VARIANTS, train_variant
     from .numbering import ARCH_FILE, fit_arch_model
 
@@ -304,13 +336,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
     opts += ["--sources", *args.sources] if args.sources is not None else []
     opts += ["--augment", *args.augment] if args.augment else []
     opts += ["--no-feature-augment"] if args.no_feature_augment else []
+    opts += ["--crown-epochs", str(args.crown_epochs)] + (["--only-crowns"] if args.only_crowns else [])
     command = "toothseg train " + shlex.join(opts)
-    train_variant(
-        args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
-        faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
-        sources=args.sources, augment=args.augment, feature_augment=not args.no_feature_augment,
-    )
+    if args.only_crowns:
+        if not (args.out / "meta.json").is_file():
+            raise InputError(f"{args.out}: no trained model (meta.json) to add the crown network to")
+    else:
+        train_variant(
+            args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
+            faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
+            sources=args.sources, augment=args.augment, feature_augment=not args.no_feature_augment,
+        )
     fit_arch_model(args.data, sources=args.sources).save(args.out / ARCH_FILE)  # the numbering's statistics, same scans
+    fit_crown_model(args.data, sources=args.sources, epochs=args.crown_epochs, seed=args.seed).save(
+        args.out, meta={"training_command": command})  # the crown network, same scans
     print(args.out)
     return 0
 

@@ -33,11 +33,11 @@ from .errors import reading
 from .fdi import all_labels, mirror
 from .io.atomic import write_text_atomic
 from .mesh import Mesh
-from .teeth import arch_order
+from .teeth import arch_order, tooth_instances
 
 __all__ = [
     "CROWN_FDI", "CROWN_FILE", "N_CLASSES", "crown_class", "chain_tangents", "local_frames", "crown_cloud",
-    "CrownPool", "crown_pools", "plain_cloud", "dataset_pools", "CrownAugment", "CrownClassifier", "fit_crown_model", "load_crown_model",
+    "crown_candidates", "recover_crowns", "CrownPool", "crown_pools", "plain_cloud", "dataset_pools", "CrownAugment", "CrownClassifier", "fit_crown_model", "load_crown_model",
 ]
 
 #: class index → FDI number (index 0: not a crown)
@@ -300,11 +300,14 @@ class CrownClassifier:
         """(K, 33) class probabilities of K clouds (K, 6, n)."""
         return self._proba(self.net_, np.ascontiguousarray(clouds, dtype=np.float32)).astype(np.float64)
 
-    def predict_proba(self, mesh: Mesh, inst: np.ndarray, ids: np.ndarray, centroids: np.ndarray) -> np.ndarray:
+    def predict_proba(self, mesh: Mesh, inst: np.ndarray, ids: np.ndarray, centroids: np.ndarray,
+                      tangents: np.ndarray | None = None) -> np.ndarray:
         """(K, 33) class probabilities of the instances ``ids`` (arch order, their ``centroids``
-        (K, 3)) of the instance labelling ``inst`` (F,) of a canonical-frame mesh."""
+        (K, 3)) of the instance labelling ``inst`` (F,) of a canonical-frame mesh; their frames'
+        ``tangents`` (K, 2) default to the chain's (:func:`chain_tangents`)."""
         inst = np.asarray(inst, dtype=np.int64)
-        rots = local_frames(chain_tangents(np.asarray(centroids)[:, :2]))
+        t = chain_tangents(np.asarray(centroids)[:, :2]) if tangents is None else np.asarray(tangents)
+        rots = local_frames(t)
         rng = np.random.default_rng(self.seed)
         tri, nrm, area = mesh.triangles, mesh.face_normals, mesh.face_areas
         order = np.argsort(inst, kind="stable")
@@ -386,3 +389,48 @@ def fit_crown_model(data: str | Path | Sequence[str | Path], sources: list[str] 
     """:meth:`CrownClassifier.fit` on the train split's crowns of the data folders, selected on the
     val split's (optionally of some sources only)."""
     return CrownClassifier(**params).fit(dataset_pools(data, "train", sources), dataset_pools(data, "val", sources))
+
+
+def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_prob: float = 0.15,
+                     min_area: float = 10.0, reach_mm: float = 8.0) -> np.ndarray:
+    """(F,) candidate ids 1..C (0 elsewhere): connected regions of the faces that the label
+    optimisation left gingiva (``types`` 0) but the teeth/gingiva network gives at least ``min_prob``
+    of being tooth, of at least ``min_area`` mm², within ``reach_mm`` of a tooth (issue [crowns],
+    Deliver 3: e.g. a partly erupted third molar behind the second molar)."""
+    types = np.asarray(types)
+    cand = tooth_instances(mesh, ((types == 0) & (np.asarray(p_tooth) >= min_prob)).astype(np.int64), min_area=0.0)
+    if not cand.any() or not (types > 0).any():
+        return np.zeros(mesh.n_faces, dtype=np.int64)
+    area = np.bincount(cand, weights=mesh.face_areas)
+    c = mesh.face_centroids
+    dist = np.full(len(area), np.inf)
+    np.minimum.at(dist, cand, cKDTree(c[types > 0]).query(c)[0])
+    keep = (area >= min_area) & (dist <= reach_mm)
+    keep[0] = False
+    lut = np.zeros(len(area), dtype=np.int64)
+    lut[keep] = np.arange(1, keep.sum() + 1)
+    return lut[cand]
+
+
+def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray,
+                   accept: float = 0.5, doubt: float = 0.2) -> tuple[np.ndarray, int]:
+    """The type labelling with the :func:`crown_candidates` that the crown network reads as a
+    crown (P(crown) ≥ ``accept``) made teeth of its most likely type, and the number of candidates
+    left unresolved (``doubt`` ≤ P(crown) < ``accept``): they flag the scan."""
+    cand = crown_candidates(mesh, types, p_tooth)
+    if not cand.any():
+        return types, 0
+    inst = tooth_instances(mesh, types)
+    k = int(inst.max())
+    lab = np.where(cand > 0, cand + k, inst)
+    ids, cent = arch_order(mesh, lab)
+    tangents = chain_tangents(cent[:, :2])
+    new = ids > k
+    p = model.predict_proba(mesh, lab, ids[new], cent[new], tangents[new])
+    p_crown = 1.0 - p[:, 0]
+    by_type = np.stack([p[:, CROWN_FDI % 10 == t].sum(1) for t in range(1, 9)], axis=1)
+    out = np.asarray(types).copy()
+    for i, pc, bt in zip(ids[new], p_crown, by_type):
+        if pc >= accept:
+            out[lab == i] = int(bt.argmax()) + 1
+    return out, int(np.sum((p_crown >= doubt) & (p_crown < accept)))

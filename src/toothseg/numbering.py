@@ -44,7 +44,7 @@ from .crowns import MIRROR_CLASS, CrownClassifier, chain_tangents, crown_class
 from .teeth import arch_order, arch_parameter, segment_instances
 
 __all__ = [
-    "ARCH_FILE", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE", "REVIEW_THRESHOLD",
+    "ARCH_FILE", "ABSENCE_FLOOR", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE", "REVIEW_THRESHOLD",
     "position_fdi", "fdi_position", "TeethDescriptors",
     "arch_parameter", "describe_teeth", "Numbering", "ArchModel",
 ]
@@ -73,6 +73,14 @@ _REPEAT_MM = 3.0
 _PARTIAL_MAX_TEETH = 10
 _PARTIAL_PRIOR = 0.2
 _PARTIAL_TURNS = 12
+#: the least prior probability (per tooth type 1..8, index 0 unused) that a tooth is missing, where a
+#: train split of mostly complete arches says less: premolars are the teeth orthodontists extract
+#: (about 28 % of the patients of a university clinic in 1993, nearly always premolars: Proffit,
+#: Angle Orthod 1994;64:407-414), and the second premolars and upper lateral incisors those most
+#: often congenitally missing (3.0 % lower and 1.5 % upper second premolars, 1.7 % upper lateral
+#: incisors: Polder et al., Community Dent Oral Epidemiol 2004;32:217-226); second molars are
+#: rarely either, so they keep the train split's rate
+ABSENCE_FLOOR = (0.0, 0.0, 0.02, 0.0, 0.06, 0.05, 0.0, 0.0, 0.0)
 
 
 def position_fdi(jaw: Jaw) -> np.ndarray:
@@ -220,11 +228,14 @@ class ArchModel:
     p_min : floor of the pooled type probabilities.
     shift_sd : the least prior spread (mm) of the arch's shift in x (the frame's x = 0 off the midline).
     review_threshold : scans whose numbering is less likely than this get ``needs_review``.
+    absence_floor : per tooth type (index 1..8), the least probability that it is missing
+        (:data:`ABSENCE_FLOOR`), applied when fitting.
     """
 
     def __init__(self, outlier: float = 0.02, repeat: float = np.log(1e-3), end_weight: float = 0.5,
                  type_weight: float = 1.0, crown_weight: float = 1.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
-                 review_threshold: float = REVIEW_THRESHOLD) -> None:
+                 review_threshold: float = REVIEW_THRESHOLD,
+                 absence_floor: Sequence[float] = ABSENCE_FLOOR) -> None:
         self.outlier = outlier
         self.repeat = repeat
         self.end_weight = end_weight
@@ -234,6 +245,7 @@ class ArchModel:
         self.p_min = p_min
         self.shift_sd = shift_sd
         self.review_threshold = review_threshold
+        self.absence_floor = tuple(float(f) for f in absence_floor)
         self.stats_: dict[str, dict[str, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ learning
@@ -284,7 +296,7 @@ class ArchModel:
         x_var = np.array([resid[pos3 == p].var() + 0.25 if (pos3 == p).sum() > 1 else 25.0 for p in range(N_POS)])
         n_scans = len(chains)
         present = np.array([(pos == p).sum() for p in range(N_POS)]) / n_scans
-        present = np.clip(present, 0.01, 0.99)
+        present = np.minimum(np.clip(present, 0.01, 0.99), 1.0 - np.asarray(self.absence_floor)[POS_TYPE])
         # offsets between consecutive present teeth, per (s, t)
         off: dict[tuple[int, int], list[np.ndarray]] = {}
         for p, d in chains:
@@ -471,8 +483,9 @@ class ArchModel:
     # ------------------------------------------------------------------ storage
     def params(self) -> dict:
         return {"outlier": self.outlier, "repeat": self.repeat, "end_weight": self.end_weight,
-                "type_weight": self.type_weight, "crown_weight": self.crown_weight, "shrink": self.shrink, "p_min": self.p_min, "shift_sd": self.shift_sd,
-                "review_threshold": self.review_threshold}
+                "type_weight": self.type_weight, "crown_weight": self.crown_weight, "shrink": self.shrink,
+                "p_min": self.p_min, "shift_sd": self.shift_sd,
+                "review_threshold": self.review_threshold, "absence_floor": list(self.absence_floor)}
 
     def save(self, path: str | Path) -> Path:
         """Write parameters and learned statistics as JSON."""

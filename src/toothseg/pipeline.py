@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .crowns import CrownClassifier, load_crown_model
+from .crowns import CrownClassifier, load_crown_model, recover_crowns
 from .errors import InputError
 from .fdi import Jaw, fdi_from, left_sign
 from .features import compute_features
@@ -118,7 +118,7 @@ class Segmenter:
 
     def _bundle(self) -> NetBundle:
         if not isinstance(self.model, NetBundle):
-            self.model = load_model(self.model)
+            self.model = load_model(self.model, inference=True)
         return self.model
 
     def _arch(self) -> ArchModel:
@@ -187,9 +187,13 @@ class Segmenter:
         p9 = np.concatenate([np.zeros((small.n_faces, 1)), p_type], axis=1)
         p9[~teeth] = np.eye(9)[0]
         types = LabelOptimizer(lam=self.lam_types).fit_predict(small, p9, free=teeth)
+        crowns, unresolved = self._crowns(), 0
+        if crowns is not None:  # regions left gingiva that are shaped like a crown
+            step("crowns")
+            types, unresolved = recover_crowns(crowns, small, types, p_teeth[:, 1])
 
         step("numbering")
-        num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given, crowns=self._crowns())
+        num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given, crowns=crowns)
         jaw_, fdi_small = num.jaw, num.labels
         classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
         side = small.face_centroids[:, 0] * left_sign(jaw_) > 0
@@ -209,7 +213,8 @@ class Segmenter:
         step("done")
         timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
         return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings, notes,
-                            jaw_probability=num.p_jaw, scan_confidence=num.confidence, needs_review=num.needs_review,
+                            jaw_probability=num.p_jaw, scan_confidence=num.confidence,
+                            needs_review=num.needs_review or unresolved > 0,
                             tooth_confidence=num.per_fdi())
 
     def _networks(self, full: Mesh, step: Callable[[str], None]) -> tuple[Mesh, np.ndarray, np.ndarray]:
