@@ -198,7 +198,7 @@ def _segmenter(model: str | None) -> Segmenter:
 
     with _LOCK:
         if model not in _SEGMENTERS:
-            _SEGMENTERS[model] = Segmenter(model=load_model(model))
+            _SEGMENTERS[model] = Segmenter(model=load_model(model, inference=True))
         return _SEGMENTERS[model]
 
 

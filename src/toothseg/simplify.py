@@ -134,10 +134,10 @@ def subdivide(mesh: Mesh, times: int = 1, face_values: np.ndarray | None = None)
     """``mesh`` midpoint-subdivided ``times`` times (every face into 4, trimesh; the 4 children of
     face ``p`` are faces ``4p … 4p + 3``), and ``face_values`` (labels, or None) carried to the
     children. ``times = 0`` returns the mesh itself."""
-    from trimesh.remesh import subdivide as midpoint
-
     v, f, vals = mesh.vertices, mesh.faces, face_values
     for _ in range(times):
+        from trimesh.remesh import subdivide as midpoint  # here: a scan at the working resolution never imports trimesh
+
         v, f = midpoint(v, f)
         vals = None if vals is None else np.repeat(vals, 4, axis=0)
     return (mesh if times == 0 else Mesh(v, f)), vals

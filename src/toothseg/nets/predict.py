@@ -12,33 +12,45 @@ import json
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from torch import nn
 
 from ..errors import InputError, reading
 from ..features import FEATURE_VERSION, N_FEATURES, FeatureNormalizer, compute_features
 from ..mesh import Mesh
-from .models import ARCHITECTURES, build_net, class_probabilities
+from .inference import NumpyMLP, read_state_dict
+
+if TYPE_CHECKING:
+    from torch import nn
 
 __all__ = ["BUNDLED", "NetBundle", "default_model_dir", "save_model", "load_model", "teeth_type_probabilities", "predict_proba"]
 
 
 @dataclass
 class NetBundle:
-    """Networks of one variant (task name → network, see :mod:`.tasks`), the feature normaliser
-    they were trained with, and the metadata of ``meta.json``."""
+    """Networks of one variant (task name → network, see :mod:`.tasks`: torch modules, or
+    :class:`~toothseg.nets.inference.NumpyMLP` when loaded for inference), the feature
+    normaliser they were trained with, and the metadata of ``meta.json``."""
 
     variant: str
-    nets: dict[str, nn.Module]
+    nets: dict[str, nn.Module | NumpyMLP]
     normalizer: FeatureNormalizer
     meta: dict = field(default_factory=dict)
 
     def probabilities(self, feats: np.ndarray, normalized: bool = False) -> dict[str, np.ndarray]:
         """Softmax output of every network for features (F, 600) → task → (F, n_classes)."""
         x = feats if normalized else self.normalizer.transform(np.asarray(feats, dtype=np.float32))
-        return {task: class_probabilities(net, x) for task, net in self.nets.items()}
+        return {task: _probabilities(net, x) for task, net in self.nets.items()}
+
+
+def _probabilities(net: nn.Module | NumpyMLP, x: np.ndarray) -> np.ndarray:
+    """Softmax output of a torch or NumPy network for normalised features (N, 600)."""
+    if isinstance(net, NumpyMLP):
+        return net.probabilities(x)
+    from .models import class_probabilities
+
+    return class_probabilities(net, x)
 
 
 BUNDLED = ("default", "two-level")
@@ -52,7 +64,11 @@ def default_model_dir(name: str = "default") -> Path:
 
 
 def save_model(bundle: NetBundle, directory: str | Path) -> Path:
-    """Write ``bundle`` to ``directory`` (created); returns the directory."""
+    """Write ``bundle`` (torch networks) to ``directory`` (created); returns the directory."""
+    import torch
+
+    from .models import ARCHITECTURES
+
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     tasks = {}
@@ -70,9 +86,11 @@ def save_model(bundle: NetBundle, directory: str | Path) -> Path:
     return d
 
 
-def load_model(path: str | Path | None = None) -> NetBundle:
+def load_model(path: str | Path | None = None, inference: bool = False) -> NetBundle:
     """The networks saved in ``path`` (default: the bundled model; a name of :data:`BUNDLED`
-    that is not a folder here means that bundled model).
+    that is not a folder here means that bundled model). With ``inference``, a model whose
+    networks are all MLPs is loaded as :class:`~toothseg.nets.inference.NumpyMLP` (no torch
+    import; for prediction only), any other as torch modules.
 
     Raises :class:`~toothseg.errors.InputError` when the directory holds no model, a damaged or
     incomplete one (naming the file), or one trained on another feature version than the one this
@@ -93,7 +111,17 @@ def load_model(path: str | Path | None = None) -> NetBundle:
             f"computes feature version {FEATURE_VERSION!r}; retrain it with `toothseg train` on the current features"
         )
     nets = {}
+    with reading(meta_file):
+        numpy_nets = inference and all(spec["arch"] == "mlp" for _, spec in specs)
     for task, spec in specs:
+        if numpy_nets:
+            with reading(d / spec["file"]):
+                nets[task] = NumpyMLP(read_state_dict(d / spec["file"]), int(spec["n_classes"]))
+            continue
+        import torch
+
+        from .models import build_net
+
         with reading(meta_file):
             ignore = tuple(spec["ignore"]) if spec["ignore"] else None
             net, weights = build_net(spec["arch"], spec["n_classes"], ignore), d / spec["file"]
@@ -133,9 +161,9 @@ def predict_proba(
     if not {"teeth", "type"} <= set(model.nets):
         return teeth_type_probabilities(model.probabilities(f))
     x = model.normalizer.transform(np.asarray(f, dtype=np.float32))
-    p_teeth = class_probabilities(model.nets["teeth"], x)
+    p_teeth = _probabilities(model.nets["teeth"], x)
     p_type = np.full((len(x), model.nets["type"].n_classes), 1.0 / model.nets["type"].n_classes, np.float32)
     rows = p_teeth[:, 1] >= min_tooth_prob
     if rows.any():
-        p_type[rows] = class_probabilities(model.nets["type"], x[rows])
+        p_type[rows] = _probabilities(model.nets["type"], x[rows])
     return p_teeth, p_type
