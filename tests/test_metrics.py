@@ -14,6 +14,7 @@ from toothseg.io import read_scan, write_ply
 from toothseg.labels import area_accuracy
 from toothseg.mesh import Mesh
 from toothseg.metrics import (
+    border_band,
     challenge_metrics,
     cut_discrepancy,
     cut_distances,
@@ -134,6 +135,35 @@ def test_grid_accuracy_fractions_and_majority_tie() -> None:
     t = tooth_overlaps(m, over, gt)[11]
     assert (t["iou"], t["dice"]) == pytest.approx((8 / 12, 16 / 20))
     assert t["identified"]
+
+
+def test_teeth_gingiva_accuracy_with_the_border_band_left_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    h = 0.1  # 10 × 4 mm, 0.1 mm cells: tooth 11 left of x = 4 (the only border), 40 mm² in all
+    m = _grid(np.arange(0, 10 + h / 2, h), np.arange(0, 4 + h / 2, h))
+    cx = m.face_centroids[:, 0]
+    gt = np.where(cx < 4, 11, 0)
+    pred = np.where((cx < 4.3) | ((cx >= 7) & (cx < 8)), 11, 0)  # 1.2 mm² wrong at the border, 4 mm² far from it
+    band = border_band(m, gt, 0.5)  # the centroids within 0.5 mm of x = 4: the cells 3.5 < x < 4.5
+    np.testing.assert_array_equal(band, np.abs(cx - 4) < 0.5)
+    r = evaluate(m, pred, gt)
+    assert r["teeth_gingiva_accuracy"] == pytest.approx(1 - 5.2 / 40)  # the plain one stays
+    assert r["teeth_gingiva_accuracy_border_band"] == pytest.approx(1 - 4 / 36)  # 36 mm² outside the band
+    assert (r["border_band_mm"], r["border_band_share"]) == pytest.approx((0.5, 4 / 40))
+    narrow = evaluate(m, pred, gt, border_band_mm=0.2)  # 3.8 < x < 4.2 left out: 0.4 + 4 mm² wrong of 38.4
+    assert narrow["teeth_gingiva_accuracy_border_band"] == pytest.approx(1 - 4.4 / 38.4)
+    assert evaluate(m, pred, gt, 0.0)["teeth_gingiva_accuracy_border_band"] == pytest.approx(1 - 5.2 / 40)
+    assert not border_band(m, np.zeros(m.n_faces, int)).any()  # no tooth, no border
+
+    write_ply(tmp_path / "gt.ply", m, gt)
+    write_ply(tmp_path / "pred.ply", m, pred)
+    files = [str(tmp_path / "pred.ply"), str(tmp_path / "gt.ply")]
+    assert main(["evaluate", *files, "--json", "--border-band", "0.2"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["teeth_gingiva_accuracy_border_band"] == pytest.approx(1 - 4.4 / 38.4) and r["border_band_mm"] == 0.2
+    for bad in ("-1", "nan", "wide"):
+        assert main(["evaluate", *files, "--border-band", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("toothseg: error:") and "--border-band" in err[0]
 
 
 # --- Directional Cut Discrepancy -------------------------------------------------------------

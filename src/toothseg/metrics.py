@@ -4,7 +4,9 @@ Every function takes a :class:`~toothseg.mesh.Mesh` and two ``(F,)`` FDI face-la
 mesh, ``pred`` and ``gt`` (0 = gingiva). Three families:
 
 - area-weighted region metrics (one area-weighted confusion matrix): face accuracy (Eq. 12),
-  teeth-vs-gingiva accuracy, per-tooth IoU / Dice and the FDI identification rate;
+  teeth-vs-gingiva accuracy (also with a tolerance band around the annotated tooth border left
+  out, which separates where a lab draws the border from real errors), per-tooth IoU / Dice and
+  the FDI identification rate;
 - the Directional Cut Discrepancy of Chen et al. 2009 (paper ref. [28]; Tables 5, 7-9), in mm;
 - the MICCAI 3DTeethSeg'22 challenge metrics TSA, TLA, TIR, reproduced exactly from its evaluation
   script, on per-vertex labels, plus corrected variants.
@@ -36,6 +38,8 @@ __all__ = [
     "area_confusion",
     "face_accuracy",
     "teeth_gingiva_accuracy",
+    "border_band",
+    "BORDER_BAND_MM",
     "tooth_overlaps",
     "boundary_edges",
     "cut_distances",
@@ -48,6 +52,11 @@ __all__ = [
     "report_tables",
 ]
 
+#: default width (mm) of the band around the ground-truth tooth border left out of
+#: ``teeth_gingiva_accuracy_border_band`` (:func:`border_band`)
+BORDER_BAND_MM = 0.5
+#: spacing (mm) of the points that stand for the border's edges in :func:`border_band`
+_BORDER_STEP_MM = 0.02
 #: normalised centroid distance under which a matched tooth counts as identified (challenge TIR)
 TIR_THRESHOLD = 0.5
 #: TLA penalty factor for a ground-truth tooth with no matched prediction (challenge TLA)
@@ -139,18 +148,40 @@ def tooth_overlaps(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict[int, di
     }
 
 
+def _cut_ends(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two (B, 3) end points of the mesh edges whose two sides carry different labels (an edge
+    shared by more than two faces, non-manifold, counted once)."""
+    lab = np.asarray(labels).reshape(-1)
+    fa = mesh.face_adjacency
+    e = mesh.face_adjacency_edges[lab[fa[:, 0]] != lab[fa[:, 1]]]
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    return mesh.vertices[e[:, 0]], mesh.vertices[e[:, 1]]
+
+
 def boundary_edges(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The cut of a face labelling: mesh edges whose two sides carry different labels.
 
     Returns the (B, 3) edge midpoints and (B,) edge lengths; an edge shared by more than two faces
     (non-manifold) is counted once.
     """
-    lab = np.asarray(labels).reshape(-1)
-    fa = mesh.face_adjacency
-    e = mesh.face_adjacency_edges[lab[fa[:, 0]] != lab[fa[:, 1]]]
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    a, b = mesh.vertices[e[:, 0]], mesh.vertices[e[:, 1]]
+    a, b = _cut_ends(mesh, labels)
     return 0.5 * (a + b), np.linalg.norm(b - a, axis=1)
+
+
+def border_band(mesh: Mesh, gt: np.ndarray, band_mm: float = BORDER_BAND_MM) -> np.ndarray:
+    """(F,) bool: the faces whose centroid lies closer than ``band_mm`` (Euclidean, mm) to the
+    ground truth's teeth/gingiva border, the mesh edges between a tooth face and a gingiva face
+    (each edge stood for by points :data:`_BORDER_STEP_MM` apart). No border or ``band_mm`` 0: none."""
+    a, b = _cut_ends(mesh, np.asarray(gt).reshape(-1) > 0)
+    if len(a) == 0 or band_mm <= 0:
+        return np.zeros(mesh.n_faces, dtype=bool)
+    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / _BORDER_STEP_MM).astype(np.int64))
+    counts = n + 1  # points per edge, both ends included
+    edge = np.repeat(np.arange(len(a)), counts)
+    step = np.arange(len(edge)) - np.repeat(np.cumsum(counts) - counts, counts)
+    points = a[edge] + (step / n[edge])[:, None] * (b - a)[edge]
+    d, _ = cKDTree(points).query(mesh.face_centroids, distance_upper_bound=band_mm)
+    return d < band_mm
 
 
 def cut_distances(mesh: Mesh, labels_1: np.ndarray, labels_2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -307,10 +338,12 @@ def challenge_metrics(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict[str,
     return out
 
 
-def evaluate(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict:
+def evaluate(mesh: Mesh, pred: np.ndarray, gt: np.ndarray, border_band_mm: float = BORDER_BAND_MM) -> dict:
     """All metrics for one scan as a flat JSON-able dict, plus ``per_tooth`` (FDI str → overlaps).
 
-    Keys: ``accuracy`` (Eq. 12), ``teeth_gingiva_accuracy``, ``mean_iou`` and ``mean_dice``
+    Keys: ``accuracy`` (Eq. 12), ``teeth_gingiva_accuracy``, ``teeth_gingiva_accuracy_border_band``
+    (the same on the faces outside :func:`border_band` of ``border_band_mm``, which is
+    ``border_band_mm``; ``border_band_share`` the area share left out), ``mean_iou`` and ``mean_dice``
     (over GT teeth), ``identification_rate`` (identified GT teeth / GT teeth, see
     :func:`tooth_overlaps`), ``n_gt_teeth``, ``n_pred_teeth``, ``errors_KIND`` (GT teeth not
     identified, by kind of :data:`TOOTH_ERRORS`), the DCD keys of
@@ -321,9 +354,13 @@ def evaluate(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict:
     teeth = tooth_overlaps(mesh, p, g)
     gt_teeth = [t for t in teeth.values() if t["in_gt"]]
     nan = math.nan
+    outside, areas = ~border_band(mesh, g, border_band_mm), mesh.face_areas
     out: dict = {
         "accuracy": face_accuracy(mesh, p, g),
         "teeth_gingiva_accuracy": teeth_gingiva_accuracy(mesh, p, g),
+        "teeth_gingiva_accuracy_border_band": area_accuracy(p[outside] > 0, g[outside] > 0, areas[outside]),
+        "border_band_mm": float(border_band_mm),
+        "border_band_share": float(1.0 - areas[outside].sum() / areas.sum()) if areas.sum() > 0 else nan,
         "mean_iou": float(np.mean([t["iou"] for t in gt_teeth])) if gt_teeth else nan,
         "mean_dice": float(np.mean([t["dice"] for t in gt_teeth])) if gt_teeth else nan,
         "identification_rate": float(np.mean([t["identified"] for t in gt_teeth])) if gt_teeth else nan,
@@ -336,7 +373,7 @@ def evaluate(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> dict:
     return out
 
 
-def evaluate_files(pred_path: str | Path, gt_path: str | Path) -> dict:
+def evaluate_files(pred_path: str | Path, gt_path: str | Path, border_band_mm: float = BORDER_BAND_MM) -> dict:
     """:func:`evaluate` on two labelled scans of the same mesh (PLY, or OBJ + Teeth3DS JSON).
 
     The geometry is taken from the ground truth. Raises :class:`~toothseg.errors.InputError` when
@@ -356,7 +393,7 @@ def evaluate_files(pred_path: str | Path, gt_path: str | Path) -> dict:
         )
     if not np.array_equal(pm.faces, gm.faces):
         raise InputError(f"{pred.path} and {gt.path} have the same counts but different faces")
-    return evaluate(gm, pred.face_labels, gt.face_labels)
+    return evaluate(gm, pred.face_labels, gt.face_labels, border_band_mm)
 
 
 def _jsonable(x):
