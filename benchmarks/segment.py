@@ -2,7 +2,8 @@
 
 Accuracy: every scan of the chosen splits of ../shared/data, per source: area-weighted accuracy
 after each stage (CNN, + graph cut, + numbering with the sticky split, + full-resolution
-refinement), and for the final labels teeth/gingiva accuracy, mean tooth IoU, FDI
+refinement), and for the final labels teeth/gingiva accuracy (also with the faces within 0.5 mm of
+the ground-truth tooth border left out, :func:`toothseg.metrics.border_band`), mean tooth IoU, FDI
 identification rate and mean DCD, and the ground-truth teeth not identified by kind
 (:data:`toothseg.metrics.TOOTH_ERRORS`). Speed: one 16k-face shared scan and one 250k-face synthetic
 arch, per stage.
@@ -28,7 +29,7 @@ from toothseg.pipeline import Segmentation, Segmenter
 from toothseg.synth import make_arch
 
 STAGES = ("cnn", "graphcut", "sticky", "refined")
-FINAL = ("teeth_gingiva_accuracy", "mean_iou", "identification_rate", "dcd_mean")
+FINAL = ("teeth_gingiva_accuracy", "teeth_gingiva_accuracy_border_band", "mean_iou", "identification_rate", "dcd_mean")
 COUNTS = ("n_gt_teeth", *(f"errors_{k}" for k in TOOTH_ERRORS))
 
 
@@ -58,7 +59,8 @@ def _table(rows: list[dict]) -> str:
     for r in rows:
         groups[(r["split"], r["source"])].append(r)
         groups[(r["split"], "all")].append(r)
-    head = ["split", "source", "scans", *[f"acc {s}" for s in STAGES], "teeth/gingiva", "mean IoU",
+    head = ["split", "source", "scans", *[f"acc {s}" for s in STAGES], "teeth/gingiva",
+            "teeth/gingiva, 0.5 mm border band left out", "mean IoU",
             "FDI id.", "DCD mm", "jaw ok", "s/scan"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (split, source), rs in sorted(groups.items()):
