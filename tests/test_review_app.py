@@ -14,6 +14,7 @@ import json
 import shutil
 import socket
 import threading
+import urllib.error
 import urllib.request
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -92,7 +93,10 @@ def folder(batch, tmp_path) -> Path:
 
 @pytest.fixture
 def client(folder):
-    return create_app(folder).test_client()
+    """The app's test client; its requests come from the app's own page (Host ``localhost``, Origin)."""
+    c = create_app(folder).test_client()
+    c.environ_base["HTTP_ORIGIN"] = "http://localhost"
+    return c
 
 
 def _b64(a: np.ndarray, dtype: str) -> str:
@@ -271,6 +275,56 @@ def test_malformed_save_is_400_and_writes_nothing(client, folder, change: dict, 
     assert _files(folder) == before
 
 
+@pytest.mark.parametrize("headers", [
+    {"Origin": "http://attacker.example"}, {"Origin": "null"}, {"Origin": "http://localhost:8765"},
+    {"Origin": "https://localhost"}, {"Origin": None}, {"Origin": None, "Referer": "http://attacker.example/x"},
+    {"Origin": None, "Referer": "http://localhost.attacker.example/scan/scan00"},
+], ids=["foreign", "null", "other port", "https", "none", "foreign referer", "look-alike referer"])
+def test_a_save_or_edit_from_another_origin_is_403_and_changes_nothing(client, folder, headers: dict) -> None:
+    d = client.get(f"/api/scan/{PLANTED}").get_json()
+    before = _files(folder)
+    body = {"labels": d["labels"], "jaw": "upper", "revision": d["revision"], "edits": [], "who": "x"}  # a valid save
+    environ = {"HTTP_" + k.upper(): v for k, v in headers.items() if v is not None}
+    for k in [k for k, v in headers.items() if v is None]:  # no such header at all
+        client.environ_base.pop("HTTP_" + k.upper(), None)
+    for action, payload in (("save", body), ("edit", _edit_body(d["n_faces"]))):
+        r = client.post(f"/api/scan/{PLANTED}/{action}", json=payload, environ_overrides=environ)
+        assert r.status_code == 403 and "own pages" in r.get_json()["error"], action
+    assert _files(folder) == before and client.get(f"/api/scan/{PLANTED}").get_json()["revision"] == d["revision"]
+
+
+def test_a_save_with_the_servers_own_referer_and_no_origin_is_accepted(client, folder) -> None:
+    d = client.get(f"/api/scan/{PLANTED}").get_json()
+    del client.environ_base["HTTP_ORIGIN"]
+    body = {"labels": d["labels"], "jaw": "upper", "revision": d["revision"], "edits": [], "who": "x"}
+    r = client.post(f"/api/scan/{PLANTED}/save", json=body, headers={"Referer": f"http://localhost/scan/{PLANTED}"})
+    assert r.status_code == 200 and r.get_json()["revision"] != d["revision"]
+    assert ReviewFolder(folder).load(PLANTED).reviewed
+
+
+def test_a_request_for_another_host_is_403(folder) -> None:
+    server = make_server(folder, 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    port = server.port
+
+    def status(host: str, path: str = "/api/scans") -> int:
+        req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", headers={"Host": host})
+        try:
+            with urllib.request.urlopen(req, timeout=30) as r:
+                return r.status
+        except urllib.error.HTTPError as e:
+            return e.code
+
+    try:  # DNS rebinding: a foreign name that resolves to 127.0.0.1 is still a foreign Host
+        for host in ("attacker.example", f"attacker.example:{port}", f"127.0.0.1:{port + 1}", "127.0.0.1", "localhost"):
+            assert status(host) == 403 and status(host, f"/scan/{PLANTED}") == 403, host
+        assert status(f"127.0.0.1:{port}") == 200 and status(f"localhost:{port}") == 200
+        assert status(f"LocalHost:{port}", f"/scan/{PLANTED}") == 200
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
 def test_server_listens_on_localhost_only(folder) -> None:
     server = make_server(folder, 0)
     try:
@@ -413,3 +467,36 @@ def test_review_in_the_browser_renumber_brush_undo_save_stale(browser, served, b
     assert page.until("document.readyState === 'complete'")
     row = f"[...document.querySelectorAll('tbody tr')].find(r => r.textContent.includes('{PLANTED}'))"
     assert "reviewed" in page.js(f"{row}.className")
+
+
+def test_the_page_writes_each_tooths_number_on_it_and_the_button_hides_them(browser, served) -> None:
+    url, folder = served
+    stem = "scan01"  # a scan no other test changes
+    teeth = sorted(int(t) for t in np.unique(ReviewFolder(folder).load(stem).labels) if t)
+    page = Page(browser)
+    page.call("Page.navigate", url=f"{url}/scan/{stem}")
+    assert page.until("window.review && window.review.ready", seconds=60), _text(page, "status")
+    shown = "[...document.querySelectorAll('#numbers .fdi')].filter(s => !s.hidden)"
+    numbers = page.js(f"{shown}.map(s => Number(s.textContent))")
+    assert numbers == teeth  # the occlusal view: every tooth's number, once
+    # each number lies on its own tooth: the face under the label's centre carries it
+    under = page.js(f"""(() => {{ const v = document.getElementById('gl').getBoundingClientRect();
+        return {shown}.map(s => {{ const r = s.getBoundingClientRect();
+            const f = review.view.faceAt(r.left + r.width / 2 - v.left, r.top + r.height / 2 - v.top);
+            return f >= 0 ? review.state.labels[f] : -1; }}); }})()""")
+    assert sum(u == t for u, t in zip(under, teeth)) >= len(teeth) - 1, (under, teeth)
+    assert page.js("document.getElementById('show-numbers').classList.contains('on')")
+
+    page.js("document.getElementById('show-numbers').click()")  # the toggle: off, then on again
+    assert page.js("document.querySelectorAll('#numbers .fdi').length") == 0
+    assert not page.js("document.getElementById('show-numbers').classList.contains('on')")
+    page.js("document.getElementById('show-numbers').click()")
+    assert page.js(f"{shown}.length") == len(teeth)
+
+    last = max(t for t in teeth if t // 10 == teeth[0] // 10)  # an edit renumbers the label on the page too
+    page.js(f"review.edit({{op: 'renumber', tooth: {last}, to: {last + 1}}})")
+    assert page.until(f"{shown}.some(s => s.textContent === '{last + 1}')", seconds=30), _text(page, "status")
+    assert sorted(page.js(f"{shown}.map(s => Number(s.textContent))")) == sorted({*teeth, last + 1} - {last})
+    page.js("review.view.rotate(0, 400)")  # turned over, looking at the teeth from behind: no numbers
+    assert page.until(f"{shown}.length === 0", seconds=10)
+    assert page.errors() == []

@@ -20,7 +20,10 @@ API (JSON; arrays as base64 of little-endian typed arrays; errors ``{"error": me
 
 400 for a malformed body or edit, 404 for an unknown scan or file, 409 for a save based on a
 revision that is no longer the newest (another tab saved first). Everything read or written lies
-inside OUT; the server binds 127.0.0.1 only.
+inside OUT; the server binds 127.0.0.1 only. Against DNS rebinding and cross-site requests, a
+request whose ``Host`` is not the server's own (``127.0.0.1:PORT``, ``localhost:PORT``) gets 403,
+and so does a state-changing one (any method but GET, HEAD, OPTIONS) whose ``Origin`` (absent
+that, ``Referer``) is not the server itself; a refused request changes nothing.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import time
 from collections import OrderedDict
 from pathlib import Path
 from typing import NoReturn
+from urllib.parse import urlsplit
 
 import numpy as np
 from flask import Flask, abort, jsonify, render_template, request, send_file
@@ -47,13 +51,16 @@ from ..viewer import _hover_name
 from .edits import EditError, apply_edit, changed_faces
 from .store import ReviewFolder, ReviewScan, ScanNotFound, StaleError
 
-__all__ = ["HOST", "CACHE", "create_app", "make_server", "view_basis"]
+__all__ = ["HOST", "CACHE", "create_app", "make_server", "own_hosts", "view_basis"]
 
 HOST = "127.0.0.1"
 """The only address the server listens on."""
 
 CACHE = ".review"
 """Folder inside OUT for the thumbnails the app renders itself."""
+
+_SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+"""Methods that change nothing: they need no ``Origin`` of the server's own."""
 
 _MESHES = 4
 """Meshes kept in memory for edits (the most recently used scans)."""
@@ -152,6 +159,22 @@ class _Meshes:
         return cached
 
 
+def own_hosts(port: int) -> frozenset[str]:
+    """The ``Host`` headers that name a server on ``port`` of 127.0.0.1: ``127.0.0.1:PORT`` and
+    ``localhost:PORT`` (for port 80 also without the port, as browsers and Flask's test client send it)."""
+    names = (HOST, "localhost")
+    return frozenset({f"{n}:{port}" for n in names} | (set(names) if port == 80 else set()))
+
+
+def _request_origin() -> str | None:
+    """The request's ``Origin``, else the scheme and host of its ``Referer`` (None: neither)."""
+    origin = request.headers.get("Origin")
+    if origin is not None:
+        return origin
+    referrer = urlsplit(request.referrer or "")
+    return f"{referrer.scheme}://{referrer.netloc}" if referrer.netloc else None
+
+
 def _open_folder(root: Path) -> ReviewFolder:
     """The review folder at ``root``; :class:`InputError` when it holds no segmented scans."""
     if not root.exists():
@@ -164,9 +187,12 @@ def _open_folder(root: Path) -> ReviewFolder:
     return folder
 
 
-def create_app(root: str | Path) -> Flask:
-    """The review app for the batch output folder ``root``."""
+def create_app(root: str | Path, port: int = 80) -> Flask:
+    """The review app for the batch output folder ``root``, served on ``port`` of 127.0.0.1: a
+    request that names another host gets 403, and so does a state-changing one from another origin."""
     root = Path(root).resolve()
+    hosts = own_hosts(port)
+    origins = frozenset(f"http://{h}" for h in hosts)
     folder = _open_folder(root)
     meshes = _Meshes(folder)
     save_lock = threading.Lock()  # the store's stale check and its write, one save at a time
@@ -180,6 +206,14 @@ def create_app(root: str | Path) -> Flask:
         if request.path.startswith("/api/"):
             return jsonify(error=e.description), e.code
         return e
+
+    @app.before_request
+    def same_origin_only():
+        if request.host.lower() not in hosts:  # DNS rebinding: a foreign name resolved to 127.0.0.1
+            abort(403, description=f"this server answers requests for http://{HOST}:{port}/ only, "
+                                   f"not for host {request.host!r}")
+        if request.method not in _SAFE_METHODS and _request_origin() not in origins:
+            abort(403, description="a change must come from this server's own pages (Origin or Referer)")
 
     @app.errorhandler(EditError)
     def edit_error(e: EditError):
@@ -290,10 +324,10 @@ def make_server(root: str | Path, port: int = 8765) -> BaseWSGIServer:
     """A threaded WSGI server of :func:`create_app` on 127.0.0.1 (``port`` 0: any free port)."""
     if not 0 <= port <= 65535:
         raise InputError(f"--port must be between 0 and 65535, not {port}")
-    app = create_app(root)
     try:  # bound here: werkzeug would print its own message and exit
         sock = socket.create_server((HOST, port))
     except OSError as e:
         raise InputError(f"port {port}: {e.strerror or e} (give another with --port)") from None
-    with sock:  # the server listens on a duplicate of it
+    with sock:  # the server listens on a duplicate of it; the app knows the port it was given
+        app = create_app(root, sock.getsockname()[1])
         return _wsgi_server(HOST, port, app, threaded=True, fd=sock.fileno())

@@ -4,7 +4,7 @@
    changed), keeps the undo and redo stacks of those changes, and saves.
 
    window.review is a small hook for scripts and tests: ready, state, edit(e), save(who), undo(),
-   redo(), select(label), locate(label), labelsBase64(). */
+   redo(), select(label), locate(label), labelsBase64(), numbers(show). */
 (() => {
   const $ = (id) => document.getElementById(id);
   const api = document.body.dataset.api;
@@ -274,6 +274,13 @@
     document.body.dataset.mode = mode;
   }
 
+  /* Each tooth's FDI number drawn on it, or not (the "FDI numbers" button, N). */
+  function numbers(show) {
+    view.showNumbers(show ? $("numbers") : null);
+    $("show-numbers").classList.toggle("on", show);
+    $("show-numbers").setAttribute("aria-pressed", String(show));
+  }
+
   function controls() {
     for (const b of document.querySelectorAll("[data-mode]")) b.addEventListener("click", () => setMode(b.dataset.mode));
     $("renumber").addEventListener("click", () => attempt({ op: "renumber", tooth: state.selected, to: fdi("renumber-to") }));
@@ -290,6 +297,7 @@
     $("redo").addEventListener("click", redo);
     $("save").addEventListener("click", () => save().catch(() => {}));
     $("reset-view").addEventListener("click", () => view.resetView());
+    $("show-numbers").addEventListener("click", () => numbers(!view.numbers));
     $("who").value = localStorage.getItem("toothseg-review-who") || "";
     window.addEventListener("keydown", (ev) => {
       const typing = ["INPUT", "SELECT", "TEXTAREA"].includes(document.activeElement?.tagName);
@@ -308,6 +316,7 @@
         const modes = { v: "view", b: "brush", s: "split" };
         if (modes[key]) setMode(modes[key]);
         else if (key === "f") view.resetView();
+        else if (key === "n") numbers(!view.numbers);
         else if (key === "escape") select(-1);
       }
     });
@@ -331,6 +340,7 @@
     controls();
     pointer();
     setMode("view");
+    numbers(true);
     refresh();
     await new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(done)));
     const t2 = performance.now();
@@ -343,7 +353,7 @@
 
   window.review = {
     get ready() { return state.ready; },
-    state, edit, save, undo, redo, select,
+    state, edit, save, undo, redo, select, numbers,
     get view() { return view; },
     locate: (label) => view.locate(state.labels, label),
     labelsBase64: () => base64(state.labels),

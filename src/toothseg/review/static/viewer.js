@@ -6,7 +6,9 @@
    (an edit uploads the labels again, nothing else). Faces are flat-shaded by a headlight from
    screen-space derivatives, coloured by label (toothseg.fdi's palette), the other teeth greyed
    while one is selected, low-confidence faces darkened and hatched. A second pass draws face id + 1 into an
-   R32UI buffer: picking a face, or the faces under a brush circle, reads it back. */
+   R32UI buffer: picking a face, or the faces under a brush circle, reads it back. showNumbers() writes each
+   tooth's FDI number on it (as toothseg.render does): HTML labels over the canvas at the area-weighted
+   centroid of the tooth's faces, moved with the camera, hidden while the tooth faces away. */
 
 const VERTEX_SHADER = `#version 300 es
 in vec3 a_pos;
@@ -85,6 +87,7 @@ class MeshView {
     this.low = lowConfidence;
     this.idDirty = true;
     this.pending = false;
+    this.numbers = null;  // {layer, teeth} while the FDI numbers are shown
 
     const { vertices, faces } = mesh;
     const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
@@ -102,6 +105,7 @@ class MeshView {
       positions[3 * i + 1] = vertices[v + 1] - this.centre[1];
       positions[3 * i + 2] = vertices[v + 2] - this.centre[2];
     }
+    this.positions = positions;
     this.vao = gl.createVertexArray();
     gl.bindVertexArray(this.vao);
     gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
@@ -111,6 +115,7 @@ class MeshView {
 
     this.width = Math.min(4096, gl.getParameter(gl.MAX_TEXTURE_SIZE));
     this.height = Math.ceil(this.nFaces / this.width) || 1;
+    this.labels = mesh.labels;
     this.labelTexture = this._texture(gl.R8UI, gl.RED_INTEGER, mesh.labels);
     this.confTexture = this._texture(gl.R8, gl.RED, mesh.confidence);
 
@@ -157,7 +162,62 @@ class MeshView {
     gl.bindTexture(gl.TEXTURE_2D, this.labelTexture);
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
     gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, this.width, this.height, gl.RED_INTEGER, gl.UNSIGNED_BYTE, padded);
+    this.labels = labels;
+    if (this.numbers) this.showNumbers(this.numbers.layer);
     this.redraw(false);
+  }
+
+  /* Per tooth (label > 0) of `labels`: the area-weighted centroid of its faces (centred frame) and their
+     vector area, turned to the side the home view looks from (the winding of a scan's faces may be either). */
+  _teeth(labels) {
+    const p = this.positions, sums = new Map();
+    for (let f = 0; f < this.nFaces; f++) {
+      if (!labels[f]) continue;
+      const o = 9 * f;
+      const u = [p[o + 3] - p[o], p[o + 4] - p[o + 1], p[o + 5] - p[o + 2]];
+      const v = [p[o + 6] - p[o], p[o + 7] - p[o + 1], p[o + 8] - p[o + 2]];
+      const n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+      const a = Math.hypot(n[0], n[1], n[2]) / 2;
+      let s = sums.get(labels[f]);
+      if (!s) sums.set(labels[f], (s = new Float64Array(7)));
+      s[0] += a;
+      for (let k = 0; k < 3; k++) {
+        s[1 + k] += (a * (p[o + k] + p[o + 3 + k] + p[o + 6 + k])) / 3;
+        s[4 + k] += n[k] / 2;
+      }
+    }
+    const home = this.home[2];
+    return [...sums].filter(([, s]) => s[0] > 0).sort((x, y) => x[0] - y[0]).map(([label, s]) => {
+      const side = s[4] * home[0] + s[5] * home[1] + s[6] * home[2] < 0 ? -1 : 1;
+      return { label, at: [s[1] / s[0], s[2] / s[0], s[3] / s[0]], normal: [side * s[4], side * s[5], side * s[6]] };
+    });
+  }
+
+  /* Write each tooth's FDI number on it, in `layer` (an element over the canvas); null: no numbers. */
+  showNumbers(layer) {
+    if (this.numbers) this.numbers.layer.replaceChildren();
+    this.numbers = layer && this.labels ? { layer, teeth: this._teeth(this.labels) } : null;
+    if (!this.numbers) return;
+    for (const tooth of this.numbers.teeth) {
+      tooth.element = document.createElement("span");
+      tooth.element.className = "fdi";
+      tooth.element.textContent = tooth.label;
+      layer.append(tooth.element);
+    }
+    this._placeNumbers();
+  }
+
+  /* Move the numbers to their teeth in the current camera (a tooth facing away hides its number). */
+  _placeNumbers() {
+    const { view, proj } = this._matrices(), r = this.rot;
+    const w = this.canvas.clientWidth, h = this.canvas.clientHeight;
+    for (const { at, normal, element } of this.numbers.teeth) {
+      const e = [0, 1, 2].map((i) => view[i] * at[0] + view[4 + i] * at[1] + view[8 + i] * at[2] + view[12 + i]);
+      const facing = normal[0] * r[2][0] + normal[1] * r[2][1] + normal[2] * r[2][2] > 0;
+      element.hidden = !facing || e[2] >= 0;  // facing away, or behind the camera
+      element.style.left = `${((1 + (proj[0] * e[0]) / -e[2]) / 2) * w}px`;
+      element.style.top = `${((1 - (proj[5] * e[1]) / -e[2]) / 2) * h}px`;
+    }
   }
 
   setSelected(label) {
@@ -274,6 +334,7 @@ class MeshView {
     gl.clearColor(0.96, 0.96, 0.97, 1);
     gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
     this._pass(this.colourProgram);
+    if (this.numbers) this._placeNumbers();
   }
 
   /* The ID buffer of the current camera, drawn again only when the camera or the canvas changed. */
