@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -79,9 +78,7 @@ def compute_features(mesh: Mesh, timings: dict[str, float] | None = None) -> np.
     """(F, 600) float32 features of a mesh in the canonical frame (Sec. 4.2).
 
     ``timings``, if given, receives the seconds spent per stage (``sample`` is the shared
-    surface sample of the neighbourhood blocks; ``SDF+DMS`` share their rays). AGD and SDF+DMS,
-    whose libraries hold the GIL, run in a second thread beside the numba blocks, which release
-    it, so their seconds overlap the others'.
+    surface sample of the neighbourhood blocks; ``SDF+DMS`` share their rays).
     """
     out = np.empty((mesh.n_faces, N_FEATURES), dtype=np.float32)
     if mesh.n_faces == 0:
@@ -95,18 +92,14 @@ def compute_features(mesh: Mesh, timings: dict[str, float] | None = None) -> np.
         clock[name] = clock.get(name, 0.0) + time.perf_counter() - t0
         return res
 
-    mesh.face_centroids, mesh.face_normals, mesh.face_areas  # computed once, before the threads share them
-    with ThreadPoolExecutor(1) as pool:
-        agd = pool.submit(timed, "AGD", lambda: geodesic.compute(mesh))
-        rays = pool.submit(timed, "SDF+DMS", lambda: sdf.compute(mesh))
-        smp = timed("sample", lambda: surface_sample(mesh))
-        out[:, sl["CUR"]] = timed("CUR", lambda: curvature.compute(mesh, smp))
-        out[:, sl["PCA"]] = timed("PCA", lambda: pca.compute(mesh, smp))
-        out[:, sl["SC"]] = timed("SC", lambda: shape_context.compute(mesh, smp))
-        out[:, sl["SI"]] = timed("SI", lambda: spin_image.compute(mesh, smp))
-        out[:, sl["COORD"]] = timed("COORD", lambda: coords.compute(mesh))
-        out[:, sl["AGD"]] = agd.result()
-        out[:, sl["SDF"]], out[:, sl["DMS"]] = rays.result()
+    smp = timed("sample", lambda: surface_sample(mesh))
+    out[:, sl["CUR"]] = timed("CUR", lambda: curvature.compute(mesh, smp))
+    out[:, sl["PCA"]] = timed("PCA", lambda: pca.compute(mesh, smp))
+    out[:, sl["SC"]] = timed("SC", lambda: shape_context.compute(mesh, smp))
+    out[:, sl["AGD"]] = timed("AGD", lambda: geodesic.compute(mesh))
+    out[:, sl["SDF"]], out[:, sl["DMS"]] = timed("SDF+DMS", lambda: sdf.compute(mesh))
+    out[:, sl["SI"]] = timed("SI", lambda: spin_image.compute(mesh, smp))
+    out[:, sl["COORD"]] = timed("COORD", lambda: coords.compute(mesh))
     bad = ~np.isfinite(out).all(axis=0)
     if bad.any():
         names = feature_names()

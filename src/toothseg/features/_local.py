@@ -114,7 +114,7 @@ def tangent_frames(normals: np.ndarray, reference: np.ndarray) -> tuple[np.ndarr
     return t1, np.cross(normals, t1)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _poisson_kernel(start, order, lo, cell, dims, points, spacing):  # pragma: no cover - numba
     """Greedy Poisson-disc selection in index order: keep a point unless a kept one is closer than ``spacing``."""
     keep = np.zeros(points.shape[0], np.bool_)

@@ -39,7 +39,7 @@ def names() -> list[str]:
     return [f"CUR.{q}.r{r:g}" for q in QUANTITIES for r in RADII_MM]
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(parallel=True, cache=True)
 def _moments(start, order, lo, cell, dims, cd, nd, ad, c, n, t1, t2, radii):  # pragma: no cover - numba
     """(F, S, 9) area-weighted sums per ball annulus: w, uu, uv, vv, u dnu, v dnu, u dnv, v dnv, w(1-n.n).
 

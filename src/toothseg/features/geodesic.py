@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 import potpourri3d as pp3d
+from numba import njit, prange
 from scipy.spatial import cKDTree
 
 from ..mesh import Mesh
@@ -64,24 +65,92 @@ def sources(mesh: Mesh, spacing: float = SOURCE_SPACING_MM) -> np.ndarray:
     return np.unique(np.array(chosen, dtype=np.int64))
 
 
+@njit(cache=True)
+def _pairwise_sum(a, s, n):  # pragma: no cover - numba
+    """``a[s:s + n].sum()`` to the bit as NumPy sums it (pairwise, 8-way unrolled blocks of up to 128)."""
+    if n < 8:
+        res = 0.0
+        for i in range(s, s + n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3 = a[s], a[s + 1], a[s + 2], a[s + 3]
+        r4, r5, r6, r7 = a[s + 4], a[s + 5], a[s + 6], a[s + 7]
+        i = s + 8
+        while i < s + n - n % 8:
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < s + n:
+            res += a[i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise_sum(a, s, n2) + _pairwise_sum(a, s + n2, n - n2)
+
+
+@njit(parallel=True, cache=True)
+def _sorted_stats(d, w, d4, order, qs):  # pragma: no cover - numba
+    """Per row of ``d`` sorted by ``order``: the sums of ``w d``, ``w d^2`` and ``w d4``, the
+    weighted percentiles ``qs`` (mid-point plotting positions) and the largest ``d`` of
+    positive weight, every operation as :func:`_weighted_stats` did it in NumPy."""
+    nv, k = d.shape
+    nq = qs.shape[0]
+    out = np.empty((nv, 4 + nq))
+    for v in prange(nv):
+        ds = np.empty(k)
+        cw = np.empty(k)
+        t1 = np.empty(k)
+        t2 = np.empty(k)
+        t4 = np.empty(k)
+        acc = 0.0
+        top = -np.inf
+        for i in range(k):
+            j = order[v, i]
+            x, wi = d[v, j], w[v, j]
+            ds[i] = x
+            acc += wi
+            cw[i] = acc - 0.5 * wi
+            t1[i] = wi * x
+            t2[i] = wi * (x * x)
+            t4[i] = wi * d4[v, j]
+            top = max(top, x if wi > 0 else 0.0)
+        out[v, 0] = _pairwise_sum(t1, 0, k)
+        out[v, 1] = _pairwise_sum(t2, 0, k)
+        out[v, 2] = _pairwise_sum(t4, 0, k)
+        for m in range(nq):
+            q = qs[m]
+            hi = 0
+            for i in range(k):
+                if cw[i] < q:
+                    hi += 1
+            hi = min(hi, k - 1)
+            lo = max(hi - 1, 0)
+            c_lo, c_hi = cw[lo], cw[hi]
+            f = (q - c_lo) / (c_hi - c_lo) if c_hi > c_lo else 0.0
+            f = min(max(f, 0.0), 1.0)
+            out[v, 3 + m] = ds[lo] + f * (ds[hi] - ds[lo])
+        out[v, 3 + nq] = top
+    return out
+
+
 def _weighted_stats(d: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(V, 15) ``QUANTITIES`` of the rows of ``d`` (V, K) with row weights ``w`` (V, K), rows summing to 1."""
-    order = np.argsort(d, axis=1)
-    ds = np.take_along_axis(d, order, axis=1)
-    ws = np.take_along_axis(w, order, axis=1)
-    cw = np.cumsum(ws, axis=1) - 0.5 * ws  # mid-point plotting positions
-    out = [((ws * ds**p).sum(axis=1)) ** (1.0 / p) for p in (1, 2, 4)]
-    rows = np.arange(len(d))
-    k_last = d.shape[1] - 1
-    for p in PERCENTILES:
-        q = p / 100.0
-        hi = np.minimum((cw < q).sum(axis=1), k_last)
-        lo = np.maximum(hi - 1, 0)
-        c_lo, c_hi = cw[rows, lo], cw[rows, hi]
-        f = np.clip(np.divide(q - c_lo, c_hi - c_lo, out=np.zeros(len(d)), where=c_hi > c_lo), 0.0, 1.0)
-        out.append(ds[rows, lo] + f * (ds[rows, hi] - ds[rows, lo]))
-    out.append(np.where(ws > 0, ds, 0.0).max(axis=1))
-    return np.stack(out, axis=1)
+    """(V, 15) ``QUANTITIES`` of the rows of ``d`` (V, K) with row weights ``w`` (V, K), rows summing to 1:
+    ``(E d^p)^(1/p)``, then the percentiles at the mid-point plotting positions of the sorted
+    weights, then the maximum (the sorting and powers by NumPy, the rest by :func:`_sorted_stats`)."""
+    qs = np.array([p / 100.0 for p in PERCENTILES])
+    out = _sorted_stats(d, w, d**4, np.argsort(d, axis=1), qs)
+    for c, p in enumerate((1, 2, 4)):
+        out[:, c] = out[:, c] ** (1.0 / p)
+    return out
 
 
 def compute(mesh: Mesh) -> np.ndarray:

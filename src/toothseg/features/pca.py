@@ -40,7 +40,7 @@ def names() -> list[str]:
     return [f"PCA.{q}.r{r:g}" for r in RADII_MM for q in QUANTITIES]
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(parallel=True, cache=True)
 def _moments(start, order, lo, cell, dims, cd, ad, c, radii):  # pragma: no cover - numba
     """(F, S, 10) area-weighted sums per annulus: w, w d (3), w d d^T (xx, xy, xz, yy, yz, zz)."""
     nf = c.shape[0]

@@ -67,7 +67,7 @@ def _acos(x):  # pragma: no cover - numba
     return r if x >= 0.0 else np.pi - r
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(parallel=True, cache=True)
 def _histograms(start, order, lo, cell, dims, cd, nd, ad, c, n, ratio2, fine):  # pragma: no cover - numba
     """(F, 3*S*30) histograms, each summing to 1 (or 0 when the ball holds no other sample).
 

@@ -45,7 +45,7 @@ def _splat1(x, nb):  # pragma: no cover - numba
     return k0, w0, k1, w1
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(parallel=True, cache=True)
 def _spin_images(start, order, lo, cell, dims, cd, ad, c, n, radius, nb):  # pragma: no cover - numba
     nf = c.shape[0]
     img = np.zeros((nf, nb, nb))
