@@ -37,7 +37,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ("orient", "simplify", "features", "networks", "graphcut", "numbering", "backproject", "refine")
+SEGMENT = ("-c", "import sys; from toothseg.cli import main; sys.exit(main())", "segment")
+"""``python`` arguments of ``toothseg segment`` (the console script, run by the interpreter given)."""
+STAGES = ("orient", "simplify", "features", "networks", "graphcut", "crowns", "numbering", "backproject", "refine")
 
 
 def _child(scan: str, warm: int, labels_out: str | None) -> None:
@@ -118,8 +120,7 @@ def measure(scan: Path, trees: dict[str, Path], runs: int, warm: int, out: Path)
     py = sys.executable
     for _ in range(runs):
         for name, src in trees.items():
-            wall, peak, _ = _run([py, "-c", "import sys; from toothseg.cli import main; sys.exit(main())",
-                                  "segment", str(scan), "-o", str(out / "seg" / name)], src)
+            wall, peak, _ = _run([py, *SEGMENT, str(scan), "-o", str(out / "seg" / name)], src)
             res[name]["cold"].append(wall)
             res[name]["peak"].append(peak)
             lab = out / f"labels_{name}_{scan.stem}.npy"
@@ -183,8 +184,7 @@ def main() -> None:
         trees = {"this": ROOT / "src"} | ({} if ref_src is None else {args.ref: ref_src})
         scans = _scans(args.out, args.sizes, args.real)
         for src in trees.values():  # not counted: fills each tree's numba cache
-            _run([sys.executable, "-c", "import sys; from toothseg.cli import main; sys.exit(main())",
-                  "segment", str(scans[0]), "-o", str(args.out / "seg" / "warm-up")], src)
+            _run([sys.executable, *SEGMENT, str(scans[0]), "-o", str(args.out / "seg" / "warm-up")], src)
         for scan in scans:
             res = measure(scan, trees, args.runs, args.warm, args.out)
             print(report(scan, read_mesh(scan).n_faces, res, args.labels), flush=True)
