@@ -11,7 +11,7 @@ from toothseg.features import (
     BLOCKS, FEATURE_VERSION, IMAGE_SHAPE, N_FEATURES, FeatureCache, FeatureNormalizer, block_slices,
     compute_features, feature_names, fit_normalizer, to_images,
 )
-from toothseg.features import curvature, sdf
+from toothseg.features import curvature, geodesic, sdf
 from toothseg.mesh import Mesh
 from toothseg.synth import make_arch
 
@@ -224,3 +224,33 @@ def test_cli_features(tmp_path, capsys):
     assert (out / "index.csv").read_text().count("\n") == 2 and (tmp_path / "n.npz").is_file()
     assert main(["features", str(ply), str(tmp_path / "missing.ply"), "--out", str(out), "--no-orient"]) == 2
     assert "1 already cached" in capsys.readouterr().out
+
+
+def _weighted_stats_numpy(d: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The AGD statistics as NumPy expressions (what geodesic._weighted_stats computed before numba)."""
+    order = np.argsort(d, axis=1)
+    ds, ws = np.take_along_axis(d, order, axis=1), np.take_along_axis(w, order, axis=1)
+    cw = np.cumsum(ws, axis=1) - 0.5 * ws
+    out = [((ws * ds**p).sum(axis=1)) ** (1.0 / p) for p in (1, 2, 4)]
+    rows, k_last = np.arange(len(d)), d.shape[1] - 1
+    for p in geodesic.PERCENTILES:
+        q = p / 100.0
+        hi = np.minimum((cw < q).sum(axis=1), k_last)
+        lo = np.maximum(hi - 1, 0)
+        c_lo, c_hi = cw[rows, lo], cw[rows, hi]
+        f = np.clip(np.divide(q - c_lo, c_hi - c_lo, out=np.zeros(len(d)), where=c_hi > c_lo), 0.0, 1.0)
+        out.append(ds[rows, lo] + f * (ds[rows, hi] - ds[rows, lo]))
+    out.append(np.where(ws > 0, ds, 0.0).max(axis=1))
+    return np.stack(out, axis=1)
+
+
+@pytest.mark.parametrize("k", [1, 5, 8, 127, 129, 265, 700])
+def test_agd_statistics_bitwise_as_numpy(k: int):
+    """The compiled statistics equal the NumPy expressions to the bit (sums in NumPy's pairwise
+    order), with zero-weight ties at 0 as sources on other components give."""
+    rng = np.random.default_rng(k)
+    d = rng.random((400, k)) * 40.0
+    w = rng.random((400, k))
+    d[:, : k // 3], w[:, : k // 3] = 0.0, 0.0
+    w /= np.maximum(w.sum(axis=1, keepdims=True), 1e-30)
+    assert np.array_equal(geodesic._weighted_stats(d, w), _weighted_stats_numpy(d, w))

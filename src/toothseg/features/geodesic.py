@@ -66,35 +66,64 @@ def sources(mesh: Mesh, spacing: float = SOURCE_SPACING_MM) -> np.ndarray:
 
 
 @njit(cache=True)
-def _pairwise_sum(a, s, n):  # pragma: no cover - numba
-    """``a[s:s + n].sum()`` to the bit as NumPy sums it (pairwise, 8-way unrolled blocks of up to 128)."""
+def _block_sum(a, s, n):  # pragma: no cover - numba
+    """``a[s:s + n].sum()`` for ``n <= 128`` as NumPy sums a block: 8-way unrolled, then the rest."""
     if n < 8:
         res = 0.0
         for i in range(s, s + n):
             res += a[i]
         return res
+    r0, r1, r2, r3 = a[s], a[s + 1], a[s + 2], a[s + 3]
+    r4, r5, r6, r7 = a[s + 4], a[s + 5], a[s + 6], a[s + 7]
+    i = s + 8
+    while i < s + n - n % 8:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < s + n:
+        res += a[i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum(a, s, n):  # pragma: no cover - numba
+    """``a[s:s + n].sum()`` to the bit as NumPy sums it: blocks of up to 128 (:func:`_block_sum`),
+    longer runs split in two at half (rounded down to a multiple of 8) and the halves added. NumPy
+    recurses; this walks the same tree with an explicit stack (numba cannot cache recursion)."""
     if n <= 128:
-        r0, r1, r2, r3 = a[s], a[s + 1], a[s + 2], a[s + 3]
-        r4, r5, r6, r7 = a[s + 4], a[s + 5], a[s + 6], a[s + 7]
-        i = s + 8
-        while i < s + n - n % 8:
-            r0 += a[i]
-            r1 += a[i + 1]
-            r2 += a[i + 2]
-            r3 += a[i + 3]
-            r4 += a[i + 4]
-            r5 += a[i + 5]
-            r6 += a[i + 6]
-            r7 += a[i + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < s + n:
-            res += a[i]
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return _pairwise_sum(a, s, n2) + _pairwise_sum(a, s + n2, n - n2)
+        return _block_sum(a, s, n)
+    start = np.empty(64, np.int64)
+    length = np.empty(64, np.int64)
+    stage = np.empty(64, np.int64)  # 0: left half next, 1: right half next, 2: both summed
+    left = np.empty(64)
+    k, ret = 0, 0.0
+    start[0], length[0], stage[0] = s, n, 0
+    while True:
+        h = length[k] // 2
+        h -= h % 8
+        if stage[k] == 0:
+            stage[k], cs, cn = 1, start[k], h
+        elif stage[k] == 1:
+            left[k], stage[k], cs, cn = ret, 2, start[k] + h, length[k] - h
+        else:
+            ret = left[k] + ret
+            if k == 0:
+                return ret
+            k -= 1
+            continue
+        if cn <= 128:
+            ret = _block_sum(a, cs, cn)
+        else:
+            k += 1
+            start[k], length[k], stage[k] = cs, cn, 0
 
 
 @njit(parallel=True, cache=True)
