@@ -1,5 +1,5 @@
 """The review page (``toothseg review``) in headless Chromium on one synthetic arch: load and edit
-times, and the screenshot in the README (docs/review_page.png).
+times, and the screenshot in docs/REVIEW.md (docs/review_page.png).
 
 The arch is segmented by ``toothseg segment`` (or, with ``--truth``, given its exact labels and a
 random confidence, to time scans too large to segment quickly here). The page is loaded, a tooth

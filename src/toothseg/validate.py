@@ -2,7 +2,7 @@
 repair what can, and map the labels found on the repaired mesh back onto every input face.
 
 Structural problems (NaN/inf coordinates, face indices out of range, no faces, non-triangles)
-are caught earlier, by :mod:`toothseg.io`. Here (documented in the README's "Bad input"):
+are caught earlier, by :mod:`toothseg.io`. Here (documented in docs/USAGE.md, "Bad input"):
 
 * errors (:class:`~toothseg.errors.InputError`): fewer than :data:`MIN_FACES` usable faces, zero
   total area, a largest extent below :data:`METRES_BELOW` (metres: the user scales by 1000, so that
