@@ -208,7 +208,7 @@ def create_app(root: str | Path, port: int = 80) -> Flask:
         return e
 
     @app.before_request
-    def same_origin_only():
+    def same_origin_only() -> None:
         if request.host.lower() not in hosts:  # DNS rebinding: a foreign name resolved to 127.0.0.1
             abort(403, description=f"this server answers requests for http://{HOST}:{port}/ only, "
                                    f"not for host {request.host!r}")
