@@ -94,7 +94,7 @@ class NumpyMLP:
                     h = h @ p[0]
                     h += p[1]
                 else:
-                    h = np.where(h >= 0, h, p[0] * h)
+                    np.multiply(h, p[0], out=h, where=h < 0)
             h -= h.max(axis=1, keepdims=True)
             np.exp(h, out=h)
             out[s : s + batch_size] = h / h.sum(axis=1, keepdims=True)
