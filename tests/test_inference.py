@@ -79,3 +79,14 @@ def test_segment_never_imports_torch(tmp_path) -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_damaged_weights_name_the_file(tmp_path) -> None:
+    import shutil
+
+    from toothseg.errors import InputError
+
+    d = shutil.copytree(default_model_dir(), tmp_path / "model")
+    (d / "type.pt").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="type.pt"):
+        load_model(d, inference=True)

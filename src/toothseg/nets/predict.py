@@ -115,8 +115,10 @@ def load_model(path: str | Path | None = None, inference: bool = False) -> NetBu
         numpy_nets = inference and all(spec["arch"] == "mlp" for _, spec in specs)
     for task, spec in specs:
         if numpy_nets:
-            with reading(d / spec["file"]):
-                nets[task] = NumpyMLP(read_state_dict(d / spec["file"]), int(spec["n_classes"]))
+            with reading(meta_file):
+                weights, n_classes = d / spec["file"], int(spec["n_classes"])
+            with reading(weights):
+                nets[task] = NumpyMLP(read_state_dict(weights), n_classes)
             continue
         import torch
 
