@@ -142,12 +142,15 @@ class CachedCrowns:
 
 
 def score(c: Case, model: ArchModel, crowns) -> dict:
-    """Number one case and score it: teeth identified, numbering error, confidence, flag."""
+    """Number one case and score it: teeth identified, numbering error, confidence, flag, and per
+    numbered instance its confidence and whether its number is that of the tooth it mostly covers."""
     num = model.number(c.mesh, c.inst, c.probs, jaw_prior=c.prior, crowns=crowns)
     teeth = [t for t in tooth_overlaps(c.mesh, num.labels, c.gt).values() if t["in_gt"]]
     ok = [bool(t["identified"]) for t in teeth]
+    maj = _majority(c.inst, c.gt, c.mesh.face_areas)
+    right = [maj[int(i)] == f for i, f in zip(num.ids, num.tooth_fdi)]
     return {"n": len(ok), "k": sum(ok), "conf": num.confidence, "review": num.needs_review,
-            "error": sum(ok) < len(ok)}
+            "error": sum(ok) < len(ok), "tooth_conf": num.tooth_confidence.tolist(), "tooth_ok": right}
 
 
 def _row(rows: list[dict]) -> str:
@@ -213,6 +216,70 @@ def table_gt(cases: list[Case], crowns: CrownClassifier) -> None:
         print(f"\ngingiva patches called not a crown: {np.sum(pr == 0)}/{len(pr)}")
 
 
+def calibrate(cases: list[Case], model: ArchModel, crowns, plot: Path | None) -> None:
+    """The chain model's temperature fitted on the val cases (least negative log-likelihood of the
+    per-tooth posteriors), the review threshold chosen there (the highest share of scans with an
+    error flagged, at most 10 % of the others; ties: fewest false alarms), both read on test; with
+    ``plot``, the reliability diagram of test's per-tooth posteriors before and after."""
+    from toothseg.numbering import ArchModel as _AM
+
+    val = [c for c in cases if c.split == "val"]
+    test = [c for c in cases if c.split == "test"]
+    temps = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+
+    def tempered(t: float) -> ArchModel:
+        m = _AM(**(model.params() | {"temperature": t}))
+        m.stats_ = model.stats_
+        return m
+
+    def nll(rows: list[dict]) -> float:
+        p = np.clip(np.concatenate([r["tooth_conf"] for r in rows]), 1e-6, 1 - 1e-6)
+        y = np.concatenate([r["tooth_ok"] for r in rows]).astype(bool)
+        return float(-np.mean(np.where(y, np.log(p), np.log1p(-p))))
+
+    runs = {t: [score(c, tempered(t), crowns) for c in val] for t in temps}
+    for t in temps:
+        print(f"temperature {t}: val per-tooth NLL {nll(runs[t]):.4f}")
+    best = min(temps, key=lambda t: nll(runs[t]))
+    rows = runs[best]
+    conf = np.array([r["conf"] for r in rows])
+    err = np.array([r["error"] for r in rows])
+    cands = np.unique(np.r_[conf, 1.0 + 1e-9])
+    def rates(th: float, cf: np.ndarray, er: np.ndarray) -> tuple[float, float]:
+        flag = cf < th
+        return flag[er].mean() if er.any() else 1.0, flag[~er].mean() if (~er).any() else 0.0
+    ok = [(rates(th, conf, err), th) for th in cands if rates(th, conf, err)[1] <= 0.10]
+    (rec, fa), th = max(ok, key=lambda x: (x[0][0], -x[0][1]))
+    print(f"\nchosen on val: temperature {best}, review threshold {th:.4f} "
+          f"(val: {100 * rec:.0f} % of {err.sum()} scans with an error flagged, {100 * fa:.0f} % of {(~err).sum()} others)")
+    trow = [score(c, tempered(best), crowns) for c in test]
+    tc, te = np.array([r["conf"] for r in trow]), np.array([r["error"] for r in trow])
+    rec, fa = rates(th, tc, te)
+    print(f"test: {100 * rec:.0f} % of {te.sum()} scans with an error flagged, {100 * fa:.0f} % of {(~te).sum()} others")
+    if plot is not None:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(4.5, 4.5))
+        for t, rr in ((1.0, [score(c, tempered(1.0), crowns) for c in test]), (best, trow)):
+            p = np.concatenate([r["tooth_conf"] for r in rr])
+            y = np.concatenate([r["tooth_ok"] for r in rr]).astype(float)
+            edges = np.array([0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.0 + 1e-9])
+            b = np.digitize(p, edges) - 1
+            xs = [p[b == i].mean() for i in range(len(edges) - 1) if (b == i).any()]
+            ys = [y[b == i].mean() for i in range(len(edges) - 1) if (b == i).any()]
+            ax.plot(xs, ys, "o-", label=f"temperature {t}")
+        ax.plot([0, 1], [0, 1], "k:", lw=1)
+        ax.set_xlabel("posterior of the tooth's number")
+        ax.set_ylabel("share right")
+        ax.set_title("test teeth (simulated cases included)")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(plot, dpi=110)
+        print(f"reliability diagram: {plot}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=Path, required=True, help="the pickle of benchmarks/numbering.py --cache")
@@ -220,7 +287,13 @@ def main() -> None:
     ap.add_argument("--arch", type=Path, default=None, help="chain model: a model folder or an arch JSON")
     ap.add_argument("--tables", nargs="+", default=["gt", "numbering", "extraction", "third", "partial"])
     ap.add_argument("--sweep", action="store_true", help="crown/type weights of the chain model")
+    ap.add_argument("--crown-weight", type=float, default=None, help="set the chain model's crown weight")
+    ap.add_argument("--temperature", type=float, default=None, help="set the chain model's temperature")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--calibrate", action="store_true",
+                    help="fit the chain model's temperature and the review threshold on val (whole, extraction and "
+                         "partial cases), read them on test")
+    ap.add_argument("--plot", type=Path, default=None, help="with --calibrate: the reliability diagram (PNG)")
     args = ap.parse_args()
     cases = base_cases(pickle.loads(args.runs.read_bytes()))
     crowns = load_crown_model(args.crowns)
@@ -228,6 +301,8 @@ def main() -> None:
         raise SystemExit("no crown network found")
     cached = CachedCrowns(crowns)
     arch = ArchModel.load(args.arch) if args.arch and args.arch.suffix == ".json" else load_arch_model(args.arch)
+    arch.crown_weight = arch.crown_weight if args.crown_weight is None else args.crown_weight
+    arch.temperature = arch.temperature if args.temperature is None else args.temperature
     variants = {"face types": (arch, None), "face types + crowns": (arch, cached)}
     if args.sweep:
         variants = {"face types": (arch, None)}
@@ -236,6 +311,12 @@ def main() -> None:
                 m = ArchModel.load(args.arch) if args.arch and args.arch.suffix == ".json" else load_arch_model(args.arch)
                 m.type_weight, m.crown_weight = tw, cw
                 variants[f"type {tw} crown {cw}"] = (m, cached)
+    if args.calibrate:
+        rng = np.random.default_rng(args.seed)
+        every = cases + [e for c in cases for t in (4, 5) if (e := extraction_case(c, t)) is not None]
+        every += [p for c in cases for p in partial_cases(c, rng)]
+        calibrate(every, arch, cached, args.plot)
+        return
     if "gt" in args.tables:
         table_gt(cases, crowns)
     if "numbering" in args.tables:

@@ -12,7 +12,7 @@ of them (face centroids, nearest tooth face), as a clinic's partial scan for a c
 Every crop is moved by a random rigid motion (seeded) before it is segmented; crops with fewer
 than 2 teeth or under 1000 faces are skipped. Refused crops are counted and listed.
 
-    nice .venv/bin/python benchmarks/partial.py [--splits val test] [--limit N] [--margin 3]
+    nice .venv/bin/python benchmarks/partial.py [--splits val test] [--limit N] [--margin 3] [--no-crowns]
 """
 
 from __future__ import annotations
@@ -62,9 +62,10 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=None, help="scans (of each jaw: the first N of the splits)")
     ap.add_argument("--margin", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-crowns", action="store_true", help="number without the crown network (issue [crowns])")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
-    seg = Segmenter()
+    seg = Segmenter(crowns=False if args.no_crowns else None)
     items = list(SharedDataset(find_shared_data(), split=args.splits))[:args.limit]
     jobs = []
     for item in items:
@@ -87,13 +88,16 @@ def main() -> None:
         gt = [t for t in tooth_overlaps(mesh, res.labels, labels).values() if t["in_gt"]]
         rows[kind].append({"k": sum(bool(t["identified"]) for t in gt), "n": len(gt), "jaw_ok": res.jaw == item.jaw,
                            "flag": res.needs_review})
-    print(f"| crop | crops | refused | FDI identification, pooled | jaw right | flagged for review |  (margin {args.margin} mm)")
-    print("|---|---|---|---|---|---|")
+    print(f"| crop | crops | refused | FDI identification, pooled | jaw right | flagged for review | "
+          f"flagged of the crops with an error |  (margin {args.margin} mm)")
+    print("|---|---|---|---|---|---|---|")
     for kind in KINDS:
         rr = rows[kind]
         k, n = sum(r["k"] for r in rr), sum(r["n"] for r in rr)
+        err = [r for r in rr if r["k"] < r["n"]]
         print(f"| {kind} | {len(rr) + len(refused[kind])} | {len(refused[kind])} | {k}/{n} = {k / max(n, 1):.4f} | "
-              f"{sum(r['jaw_ok'] for r in rr)}/{len(rr)} | {sum(r['flag'] for r in rr)}/{len(rr)} |")
+              f"{sum(r['jaw_ok'] for r in rr)}/{len(rr)} | {sum(r['flag'] for r in rr)}/{len(rr)} | "
+              f"{sum(r['flag'] for r in err)}/{len(err)} |")
     for kind, lines in refused.items():
         for line in lines:
             print("refused:", line)

@@ -82,7 +82,11 @@ def test_save_load_round_trip(tiny, arches, tmp_path):
     tiny.save(tmp_path)
     back = load_crown_model(tmp_path)
     assert back.params() == tiny.params()
-    assert np.allclose(back.predict_proba(a.mesh, a.labels, ids, cent), tiny.predict_proba(a.mesh, a.labels, ids, cent))
+    p = tiny.predict_proba(a.mesh, a.labels, ids, cent)
+    assert np.allclose(back.predict_proba(a.mesh, a.labels, ids, cent), p)
+    fast = load_crown_model(tmp_path, inference=True)  # NumPy, no torch: the same probabilities
+    assert not hasattr(fast.net_, "parameters")
+    assert np.allclose(fast.predict_proba(a.mesh, a.labels, ids, cent), p, atol=1e-5)
 
 
 class _Oracle:

@@ -336,7 +336,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     opts += ["--sources", *args.sources] if args.sources is not None else []
     opts += ["--augment", *args.augment] if args.augment else []
     opts += ["--no-feature-augment"] if args.no_feature_augment else []
-    opts += ["--crown-epochs", str(args.crown_epochs)] + (["--only-crowns"] if args.only_crowns else [])
+    opts += ["--crown-epochs", str(args.crown_epochs)] if args.crown_epochs != 30 else []
+    opts += ["--only-crowns"] if args.only_crowns else []
     command = "toothseg train " + shlex.join(opts)
     if args.only_crowns:
         if not (args.out / "meta.json").is_file():

@@ -298,7 +298,10 @@ class CrownClassifier:
 
     def predict_clouds(self, clouds: np.ndarray) -> np.ndarray:
         """(K, 33) class probabilities of K clouds (K, 6, n)."""
-        return self._proba(self.net_, np.ascontiguousarray(clouds, dtype=np.float32)).astype(np.float64)
+        x = np.ascontiguousarray(clouds, dtype=np.float32)
+        if hasattr(self.net_, "probabilities"):  # loaded for inference, without torch
+            return self.net_.probabilities(x).astype(np.float64)
+        return self._proba(self.net_, x).astype(np.float64)
 
     def predict_proba(self, mesh: Mesh, inst: np.ndarray, ids: np.ndarray, centroids: np.ndarray,
                       tangents: np.ndarray | None = None) -> np.ndarray:
@@ -337,9 +340,9 @@ class CrownClassifier:
         return d
 
     @classmethod
-    def load(cls, directory: str | Path) -> "CrownClassifier":
-        import torch
-
+    def load(cls, directory: str | Path, inference: bool = False) -> "CrownClassifier":
+        """The crown network saved in ``directory``; with ``inference``, a PointNet is evaluated in
+        NumPy (:class:`toothseg.nets.inference.NumpyPointNet`: no torch import)."""
         d = Path(directory)
         with reading(d / _META_FILE):
             doc = json.loads((d / _META_FILE).read_text())
@@ -347,16 +350,24 @@ class CrownClassifier:
             params["augment"] = CrownAugment(**params["augment"])
             model = cls(**params)
         model.history_ = doc.get("history", [])
-        net = model._build()
         with reading(d / CROWN_FILE):
+            if inference and model.arch == "pointnet":
+                from .nets.inference import NumpyPointNet, read_state_dict
+
+                model.net_ = NumpyPointNet(read_state_dict(d / CROWN_FILE), N_CLASSES)
+                return model
+            import torch
+
+            net = model._build()
             net.load_state_dict(torch.load(d / CROWN_FILE, weights_only=True))
         model.net_ = net.eval()
         return model
 
 
-def load_crown_model(model: str | Path | None = None) -> CrownClassifier | None:
+def load_crown_model(model: str | Path | None = None, inference: bool = False) -> CrownClassifier | None:
     """The crown network of a model directory (or bundled model by name; default: the bundled
-    default), the bundled default's where the directory has none, None where neither has one."""
+    default), the bundled default's where the directory has none, None where neither has one
+    (``inference``: :meth:`CrownClassifier.load`)."""
     from .nets.predict import BUNDLED, default_model_dir
 
     d = Path(model) if model is not None else default_model_dir()
@@ -364,7 +375,7 @@ def load_crown_model(model: str | Path | None = None) -> CrownClassifier | None:
         d = default_model_dir(str(model))
     for where in (d, default_model_dir()):
         if (where / CROWN_FILE).is_file():
-            return CrownClassifier.load(where)
+            return CrownClassifier.load(where, inference)
     return None
 
 

@@ -230,12 +230,15 @@ class ArchModel:
     review_threshold : scans whose numbering is less likely than this get ``needs_review``.
     absence_floor : per tooth type (index 1..8), the least probability that it is missing
         (:data:`ABSENCE_FLOOR`), applied when fitting.
+    temperature : every log-density is divided by it before decoding: the model counts its cues
+        as independent and is overconfident; a temperature fitted on held-out scans
+        (``benchmarks/crowns.py --calibrate``) makes its posteriors mean what they say.
     """
 
     def __init__(self, outlier: float = 0.02, repeat: float = np.log(1e-3), end_weight: float = 0.5,
                  type_weight: float = 1.0, crown_weight: float = 1.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
                  review_threshold: float = REVIEW_THRESHOLD,
-                 absence_floor: Sequence[float] = ABSENCE_FLOOR) -> None:
+                 absence_floor: Sequence[float] = ABSENCE_FLOOR, temperature: float = 1.0) -> None:
         self.outlier = outlier
         self.repeat = repeat
         self.end_weight = end_weight
@@ -246,6 +249,7 @@ class ArchModel:
         self.shift_sd = shift_sd
         self.review_threshold = review_threshold
         self.absence_floor = tuple(float(f) for f in absence_floor)
+        self.temperature = temperature
         self.stats_: dict[str, dict[str, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ learning
@@ -392,10 +396,12 @@ class ArchModel:
         forward–backward posteriors (K, 16) and the log-evidence, the arch hypotheses
         (:meth:`_arch_grid`) summed out (the Viterbi path is that of the best hypothesis)."""
         st = self.stats_[jaw]
+        inv = 1.0 / self.temperature  # tempering keeps the Viterbi path and calibrates the posteriors
         scale, shift, lp = self._arch_grid(st, partial)
-        em = self._emissions(d, st, jaw, scale, shift)  # (G, K, 16)
-        tr = self._transitions(d, st)
-        start, end = self._ends(st, partial)
+        lp = lp * inv
+        em = self._emissions(d, st, jaw, scale, shift) * inv  # (G, K, 16)
+        tr = self._transitions(d, st) * inv
+        start, end = (e * inv for e in self._ends(st, partial))
         k, g = len(d), len(scale)
         v = lp[:, None] + start + em[:, 0]
         fw = [v.copy()]
@@ -485,7 +491,8 @@ class ArchModel:
         return {"outlier": self.outlier, "repeat": self.repeat, "end_weight": self.end_weight,
                 "type_weight": self.type_weight, "crown_weight": self.crown_weight, "shrink": self.shrink,
                 "p_min": self.p_min, "shift_sd": self.shift_sd,
-                "review_threshold": self.review_threshold, "absence_floor": list(self.absence_floor)}
+                "review_threshold": self.review_threshold, "absence_floor": list(self.absence_floor),
+                "temperature": self.temperature}
 
     def save(self, path: str | Path) -> Path:
         """Write parameters and learned statistics as JSON."""

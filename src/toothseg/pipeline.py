@@ -43,7 +43,8 @@ class Segmentation:
     ``repairs``: those of :func:`toothseg.validate.check_scan` and a turned-over frame. From the numbering
     (:class:`toothseg.numbering.ArchModel`): ``jaw_probability``, ``tooth_confidence`` (FDI → the
     posterior of its number), ``scan_confidence`` (the probability of the whole numbering, jaw
-    included) and ``needs_review``.
+    included) and ``needs_review`` (the numbering in doubt, or a region shaped like a crown that the
+    crown network could not resolve: :func:`toothseg.crowns.recover_crowns`).
     """
 
     labels: np.ndarray
@@ -132,7 +133,7 @@ class Segmenter:
             return None
         if not isinstance(self.crowns, CrownClassifier):
             where = self.crowns if self.crowns not in (None, True) else self.model
-            self.crowns = load_crown_model(where if not isinstance(where, NetBundle) else None) or False
+            self.crowns = load_crown_model(where if not isinstance(where, NetBundle) else None, inference=True) or False
         return self.crowns or None
 
     def segment(

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_state_dict", "NumpyMLP"]
+__all__ = ["read_state_dict", "NumpyMLP", "NumpyPointNet"]
 
 _DTYPES = {"FloatStorage": np.float32, "DoubleStorage": np.float64, "LongStorage": np.int64,
            "IntStorage": np.int32, "HalfStorage": np.float16, "BoolStorage": np.bool_}
@@ -99,3 +99,37 @@ class NumpyMLP:
             np.exp(h, out=h)
             out[s : s + batch_size] = h / h.sum(axis=1, keepdims=True)
         return out
+
+
+def _fold_batchnorm(w: np.ndarray, state: dict[str, np.ndarray], bn: str, eps: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
+    """(W^T, b) of a bias-free layer ``w`` (out, in[, 1]) followed by the eval-mode batch norm ``bn``."""
+    scale = state[f"{bn}.weight"] / np.sqrt(state[f"{bn}.running_var"] + eps)
+    w2 = w.reshape(len(w), -1) * scale[:, None]
+    return np.ascontiguousarray(w2.T, dtype=np.float32), (state[f"{bn}.bias"] - state[f"{bn}.running_mean"] * scale).astype(np.float32)
+
+
+class NumpyPointNet:
+    """An eval-mode :class:`toothseg.nets.crownnet.PointNetCrown` from its state dict: the per-point
+    1×1 convolutions and the head's linear layers with their batch norms folded in, ReLU between,
+    max- and mean-pooling over the points; equal to torch's output to float32 rounding."""
+
+    def __init__(self, state: dict[str, np.ndarray], n_classes: int) -> None:
+        self.n_classes = n_classes
+        self.points = [_fold_batchnorm(state[f"points.{i}.weight"], state, f"points.{i + 1}") for i in (0, 3, 6)]
+        self.head = [_fold_batchnorm(state[f"head.fc.{i}.weight"], state, f"head.fc.{i + 1}") for i in (0, 4)]
+        self.last = (np.ascontiguousarray(state["head.fc.7.weight"].T, dtype=np.float32),
+                     state["head.fc.7.bias"].astype(np.float32))
+        if self.last[1].shape != (n_classes,):
+            raise ValueError(f"not a PointNet with {n_classes} outputs")
+
+    def probabilities(self, x: np.ndarray) -> np.ndarray:
+        """Softmax output for clouds ``x`` (K, 6, N) → (K, n_classes) float32."""
+        h = np.asarray(x, dtype=np.float32).transpose(0, 2, 1)
+        for w, b in self.points:
+            h = np.maximum(h @ w + b, 0.0)
+        h = np.concatenate([h.max(axis=1), h.mean(axis=1)], axis=1)
+        for w, b in self.head:
+            h = np.maximum(h @ w + b, 0.0)
+        h = h @ self.last[0] + self.last[1]
+        h = np.exp(h - h.max(axis=1, keepdims=True))
+        return h / h.sum(axis=1, keepdims=True)
