@@ -134,10 +134,11 @@ class CachedCrowns:
         self.model = model
         self.memo: dict[tuple, np.ndarray] = {}
 
-    def predict_proba(self, mesh: Mesh, inst: np.ndarray, ids: np.ndarray, centroids: np.ndarray) -> np.ndarray:
-        key = (id(mesh), hash(np.asarray(inst).tobytes()), ids.tobytes())
+    def predict_proba(self, mesh: Mesh, inst: np.ndarray, ids: np.ndarray, centroids: np.ndarray,
+                      tangents: np.ndarray | None = None) -> np.ndarray:
+        key = (id(mesh), hash(np.asarray(inst).tobytes()), ids.tobytes(), None if tangents is None else tangents.tobytes())
         if key not in self.memo:
-            self.memo[key] = self.model.predict_proba(mesh, inst, ids, centroids)
+            self.memo[key] = self.model.predict_proba(mesh, inst, ids, centroids, tangents)
         return self.memo[key]
 
 
@@ -225,7 +226,7 @@ def calibrate(cases: list[Case], model: ArchModel, crowns, plot: Path | None) ->
 
     val = [c for c in cases if c.split == "val"]
     test = [c for c in cases if c.split == "test"]
-    temps = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+    temps = (1.0, 2.0, 3.0, 5.0, 8.0)
 
     def tempered(t: float) -> ArchModel:
         m = _AM(**(model.params() | {"temperature": t}))

@@ -92,7 +92,7 @@ def test_save_load_round_trip(tiny, arches, tmp_path):
 class _Oracle:
     """A crown 'network' that knows the truth (one-hot on each instance's own FDI number)."""
 
-    def predict_proba(self, mesh, inst, ids, centroids):
+    def predict_proba(self, mesh, inst, ids, centroids, tangents=None):
         p = np.full((len(ids), N_CLASSES), 1e-6)
         p[np.arange(len(ids)), crown_class(ids)] = 1.0
         return p / p.sum(1, keepdims=True)

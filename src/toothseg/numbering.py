@@ -104,7 +104,9 @@ class TeethDescriptors:
     mesiodistal and buccolingual breadth, crown height (mm) and √area; ``type_prob`` (K, 8)
     area-weighted mean type probabilities; ``weight`` (K,) area over the median instance area,
     at most 1 (a fragment's evidence counts less); ``crown_prob`` (K, 33) the crown network's class
-    probabilities (:data:`toothseg.crowns.CROWN_FDI`), or None."""
+    probabilities (:data:`toothseg.crowns.CROWN_FDI`) in frames whose x runs along the chain, and
+    ``crown_prob_rev`` in frames whose x runs against it (for the chain read from its other end,
+    as a partial arch may be), or None."""
 
     ids: np.ndarray
     centroid: np.ndarray
@@ -112,20 +114,22 @@ class TeethDescriptors:
     type_prob: np.ndarray
     weight: np.ndarray
     crown_prob: np.ndarray | None = None
+    crown_prob_rev: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def reversed(self) -> "TeethDescriptors":
         """The chain read from its other end (the same teeth and places)."""
+        rev = (None if p is None else p[::-1] for p in (self.crown_prob_rev, self.crown_prob))
         return TeethDescriptors(self.ids[::-1], self.centroid[::-1], self.size[::-1], self.type_prob[::-1],
-                                self.weight[::-1], None if self.crown_prob is None else self.crown_prob[::-1])
+                                self.weight[::-1], *rev)
 
     def mirrored(self) -> "TeethDescriptors":
         """Left and right swapped: x negated, the chain reversed, the crowns' sides swapped."""
         c = self.centroid[::-1] * np.array([-1.0, 1.0, 1.0])
-        crown = None if self.crown_prob is None else self.crown_prob[::-1][:, MIRROR_CLASS]
-        return TeethDescriptors(self.ids[::-1], c, self.size[::-1], self.type_prob[::-1], self.weight[::-1], crown)
+        crown = (None if p is None else p[::-1][:, MIRROR_CLASS] for p in (self.crown_prob, self.crown_prob_rev))
+        return TeethDescriptors(self.ids[::-1], c, self.size[::-1], self.type_prob[::-1], self.weight[::-1], *crown)
 
 
 def describe_teeth(mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray | None = None,
@@ -154,8 +158,13 @@ def describe_teeth(mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray | None =
         u, v = pts[:, :2] @ md, pts[:, :2] @ np.array([-md[1], md[0]])
         size[j] = [np.ptp(u), np.ptp(v), np.ptp(pts[:, 2]), np.sqrt(area[i])]
     med = np.median(area[ids]) if len(ids) else 1.0
-    crown = crowns.predict_proba(mesh, inst, ids, cent) if crowns is not None and len(ids) else None
-    return TeethDescriptors(ids, cent, size, tp, np.minimum(1.0, area[ids] / med), crown)
+    crown = rev = None
+    if crowns is not None and len(ids):
+        tangents = chain_tangents(cent[:, :2])
+        crown = crowns.predict_proba(mesh, inst, ids, cent, tangents)
+        if len(ids) <= _PARTIAL_MAX_TEETH:  # a partial arch's chain may run either way
+            rev = crowns.predict_proba(mesh, inst, ids, cent, -tangents)
+    return TeethDescriptors(ids, cent, size, tp, np.minimum(1.0, area[ids] / med), crown, rev)
 
 
 def _gauss_logpdf(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
