@@ -245,7 +245,7 @@ class ArchModel:
     """
 
     def __init__(self, outlier: float = 0.02, repeat: float = np.log(1e-3), end_weight: float = 0.5,
-                 type_weight: float = 1.0, crown_weight: float = 1.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
+                 type_weight: float = 1.0, crown_weight: float = 2.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
                  review_threshold: float = REVIEW_THRESHOLD,
                  absence_floor: Sequence[float] = ABSENCE_FLOOR, temperature: float = 1.0) -> None:
         self.outlier = outlier
