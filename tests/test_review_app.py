@@ -67,7 +67,8 @@ def batch(tmp_path_factory) -> Batch:
         src, stem = f"src{i % len(SOURCES)}", f"scan{i:02d}"
         for ext in (".ply", ".json"):
             shutil.copy(seg / f"{src}{ext}", out / f"{stem}{ext}")
-        summary[stem] = replace(rows[src], path=scans / f"{stem}.ply", outputs=(f"{stem}.ply", f"{stem}.json"))
+        summary[stem] = replace(rows[src], path=scans / f"{stem}.ply", outputs=(f"{stem}.ply", f"{stem}.json"),
+                                needs_review=False)  # only PLANTED is flagged (below), whatever the segmenter said
         truths[stem] = truth[src]
 
     scan = ReviewFolder(out).load(PLANTED)
