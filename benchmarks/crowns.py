@@ -222,14 +222,12 @@ def calibrate(cases: list[Case], model: ArchModel, crowns, plot: Path | None) ->
     per-tooth posteriors), the review threshold chosen there (the highest share of scans with an
     error flagged, at most 10 % of the others; ties: fewest false alarms), both read on test; with
     ``plot``, the reliability diagram of test's per-tooth posteriors before and after."""
-    from toothseg.numbering import ArchModel as _AM
-
     val = [c for c in cases if c.split == "val"]
     test = [c for c in cases if c.split == "test"]
     temps = (1.0, 2.0, 3.0, 5.0, 8.0)
 
     def tempered(t: float) -> ArchModel:
-        m = _AM(**(model.params() | {"temperature": t}))
+        m = ArchModel(**(model.params() | {"temperature": t}))
         m.stats_ = model.stats_
         return m
 

@@ -189,9 +189,7 @@ class CrownAugment:
         t = pool.tangent
         t = np.array([t[0] * np.cos(a) - t[1] * np.sin(a), t[0] * np.sin(a) + t[1] * np.cos(a)])
         rot = local_frames(t[None])[0]
-        areas = pool.areas[take].astype(np.float64)
-        centre = (pool.tri[take].mean(1) * areas[:, None]).sum(0) / areas.sum()
-        cloud = crown_cloud(pool.tri[take], pool.normals[take], areas, centre, rot, n_points, rng)
+        cloud = _pool_cloud(pool, take, rot, n_points, rng)
         cloud[:3] *= 1.0 + rng.uniform(-self.scale, self.scale)
         cls = pool.cls
         if rng.random() < self.mirror_p:
@@ -203,11 +201,15 @@ class CrownAugment:
 
 def plain_cloud(pool: CrownPool, n_points: int, rng: np.random.Generator) -> np.ndarray:
     """The crown of a pool as the pipeline would see a perfect instance (no augmentation)."""
-    own = pool.kind == 0
-    areas = pool.areas[own].astype(np.float64)
-    centre = (pool.tri[own].mean(1) * areas[:, None]).sum(0) / areas.sum()
-    return crown_cloud(pool.tri[own], pool.normals[own], areas, centre, local_frames(pool.tangent[None])[0],
-                       n_points, rng)
+    return _pool_cloud(pool, pool.kind == 0, local_frames(pool.tangent[None])[0], n_points, rng)
+
+
+def _pool_cloud(pool: CrownPool, take: np.ndarray, rot: np.ndarray, n_points: int,
+                rng: np.random.Generator) -> np.ndarray:
+    """:func:`crown_cloud` of the faces ``take`` of a pool, centred at their area-weighted centroid."""
+    areas = pool.areas[take].astype(np.float64)
+    centre = (pool.tri[take].mean(1) * areas[:, None]).sum(0) / areas.sum()
+    return crown_cloud(pool.tri[take], pool.normals[take], areas, centre, rot, n_points, rng)
 
 
 class CrownClassifier:
