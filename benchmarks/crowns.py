@@ -8,7 +8,7 @@ network:
 * ``gt``: the crown network on the ground-truth crowns (accuracy of FDI class, type, jaw, side;
   the confusion of 4↔5, 6↔7, 7↔8) and on the predicted instances (each matched to the
   ground-truth tooth it mostly covers);
-* ``numbering``: FDI identification and review flags, face types only against face types and crowns;
+* ``numbering``: FDI identification, face types only against face types and crowns;
   ``--sweep`` tries crown/type weights (choose on val, read test);
 * ``extraction``: simulated extraction cases: both first (or both second) premolars of a jaw
   removed and the space closed (the teeth in front of them moved back, −y, by the removed
@@ -16,10 +16,14 @@ network:
 * ``third``: the scans with third molars;
 * ``partial``: partial arches cut from every scan at the numbering stage (each quadrant, the
   anterior segment 13–23 / 33–43, each posterior segment 4–7(8)), turned by a random angle about
-  the occlusal axis and moved; ``needs_review`` recall and false alarms over all cases.
+  the occlusal axis and moved;
+* ``--review``: the per-tooth calibration and the review model (:mod:`toothseg.doubt`) over all
+  of these, cross-fitted over patients (recall and false alarms of the flag, reliability diagrams).
 
     nice .venv/bin/python benchmarks/crowns.py --runs /work/cache/numbering-valtest.pkl \\
         [--crowns MODEL_DIR] [--arch DIR_OR_JSON] [--tables gt numbering extraction third partial] [--sweep]
+        [--review [--save-review JSON] [--plot PNG] [--dump PKL]]
+    nice .venv/bin/python benchmarks/crowns.py --from-dump PKL [--save-review JSON] [--plot PNG]
 """
 
 from __future__ import annotations
@@ -31,8 +35,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from rich.progress import track
 
 from toothseg.crowns import CROWN_FDI, CrownClassifier, crown_class, crown_pools, load_crown_model, plain_cloud
+from toothseg.doubt import SIGNALS, ReviewModel, group_folds, scan_signals
 from toothseg.fdi import tooth_type
 from toothseg.mesh import Mesh
 from toothseg.metrics import tooth_overlaps
@@ -150,24 +156,19 @@ def score(c: Case, model: ArchModel, crowns) -> dict:
     ok = [bool(t["identified"]) for t in teeth]
     maj = _majority(c.inst, c.gt, c.mesh.face_areas)
     right = [maj[int(i)] == f for i, f in zip(num.ids, num.tooth_fdi)]
-    return {"n": len(ok), "k": sum(ok), "conf": num.confidence, "review": num.needs_review,
+    return {"n": len(ok), "k": sum(ok), "conf": num.confidence, "signals": scan_signals(num),
             "error": sum(ok) < len(ok), "tooth_conf": num.tooth_confidence.tolist(), "tooth_ok": right}
 
 
 def _row(rows: list[dict]) -> str:
     k, n = sum(r["k"] for r in rows), sum(r["n"] for r in rows)
-    err = [r for r in rows if r["error"]]
-    fine = [r for r in rows if not r["error"]]
-    rec = sum(r["review"] for r in err) / max(len(err), 1)
-    fa = sum(r["review"] for r in fine) / max(len(fine), 1)
-    return (f"{len(rows)} | {k}/{n} = {100 * k / max(n, 1):.1f} % | {len(err)} | {100 * rec:.0f} % | "
-            f"{100 * fa:.0f} %")
+    return f"{len(rows)} | {k}/{n} = {100 * k / max(n, 1):.1f} % | {sum(r['error'] for r in rows)}"
 
 
 def table(cases: list[Case], variants: dict[str, tuple[ArchModel, object]], key) -> None:
-    """Identification and flags per group (``key(case)``) for each variant."""
-    print("| group | variant | scans | teeth identified | scans with an error | flagged of those | flagged of the others |")
-    print("|---|---|---|---|---|---|---|")
+    """Identification per group (``key(case)``) for each variant."""
+    print("| group | variant | scans | teeth identified | scans with an error |")
+    print("|---|---|---|---|---|")
     res = {name: [score(c, m, cr) for c in cases] for name, (m, cr) in variants.items()}
     groups: dict[str, list[int]] = defaultdict(list)
     for i, c in enumerate(cases):
@@ -217,71 +218,128 @@ def table_gt(cases: list[Case], crowns: CrownClassifier) -> None:
         print(f"\ngingiva patches called not a crown: {np.sum(pr == 0)}/{len(pr)}")
 
 
-def calibrate(cases: list[Case], model: ArchModel, crowns, plot: Path | None) -> None:
-    """The chain model's temperature fitted on the val cases (least negative log-likelihood of the
-    per-tooth posteriors), the review threshold chosen there (the highest share of scans with an
-    error flagged, at most 10 % of the others; ties: fewest false alarms), both read on test; with
-    ``plot``, the reliability diagram of test's per-tooth posteriors before and after."""
-    val = [c for c in cases if c.split == "val"]
-    test = [c for c in cases if c.split == "test"]
-    temps = (1.0, 2.0, 3.0, 5.0, 8.0)
+def patient(c: Case) -> str:
+    """The patient of a case (its scan's source and number: both jaws of one patient together)."""
+    return c.name.split()[0].rsplit("_", 1)[0]
 
-    def tempered(t: float) -> ArchModel:
-        m = ArchModel(**(model.params() | {"temperature": t}))
-        m.stats_ = model.stats_
-        return m
 
-    def nll(rows: list[dict]) -> float:
-        p = np.clip(np.concatenate([r["tooth_conf"] for r in rows]), 1e-6, 1 - 1e-6)
-        y = np.concatenate([r["tooth_ok"] for r in rows]).astype(bool)
-        return float(-np.mean(np.where(y, np.log(p), np.log1p(-p))))
+def _tempered(model: ArchModel, t: float) -> ArchModel:
+    m = ArchModel(**(model.params() | {"temperature": t}))
+    m.stats_ = model.stats_
+    return m
 
-    runs = {t: [score(c, tempered(t), crowns) for c in val] for t in temps}
+
+def _nll(rows: list[dict]) -> float:
+    """Mean negative log-likelihood of the per-tooth posteriors (is the tooth's number right)."""
+    p = np.clip(np.concatenate([r["tooth_conf"] for r in rows]), 1e-6, 1 - 1e-6)
+    y = np.concatenate([r["tooth_ok"] for r in rows]).astype(bool)
+    return float(-np.mean(np.where(y, np.log(p), np.log1p(-p))))
+
+
+def _rates(flag: np.ndarray, err: np.ndarray) -> str:
+    return (f"{flag[err].sum()}/{err.sum()} = {100 * flag[err].mean():.0f} % | "
+            f"{flag[~err].sum()}/{(~err).sum()} = {100 * flag[~err].mean():.0f} %")
+
+
+def score_all(cases: list[Case], model: ArchModel, crowns, temps: tuple[float, ...]) -> dict:
+    """Every case scored at every temperature of the chain model, with what :func:`review` needs
+    of the cases (name, split, kind, patient): a dict that ``--dump`` writes and ``--from-dump`` reads."""
+    runs = {t: [score(c, _tempered(model, t), crowns)
+                for c in track(cases, description=f"temperature {t}", transient=True)] for t in temps}
+    return {"cases": [(c.name, c.split, c.kind, patient(c)) for c in cases], "runs": runs}
+
+
+def review(scored: dict, folds: int, save: Path | None, plot: Path | None) -> None:
+    """Per-tooth calibration (the chain model's temperature) and the review model
+    (:class:`toothseg.doubt.ReviewModel`) on :func:`score_all`'s cases, both cross-fitted over
+    their patients: each fold's temperature and review model (whose threshold comes from its own
+    inner folds) fitted on the other folds and read on it. With ``save``, the review model fitted
+    on every case (at the temperature chosen on every case) is written there; with ``plot``, the
+    reliability diagrams."""
+    runs = scored["runs"]
+    temps = tuple(sorted(runs))
+    names, splits, kinds_, patients = (np.array(v) for v in zip(*scored["cases"]))
+    n_cases = len(names)
+    groups = patients
+    fold = group_folds(groups, folds)
+    print("| temperature | per-tooth NLL, all cases | teeth identified | whole | extraction | partial |\n"
+          "|---|---|---|---|---|---|")
     for t in temps:
-        print(f"temperature {t}: val per-tooth NLL {nll(runs[t]):.4f}")
-    best = min(temps, key=lambda t: nll(runs[t]))
-    rows = runs[best]
-    conf = np.array([r["conf"] for r in rows])
+        cells = []
+        for kind in ("", "whole", "extraction", "partial"):
+            rr = [r for r, kd in zip(runs[t], kinds_) if kd.startswith(kind)]
+            cells.append(f"{sum(r['k'] for r in rr)}/{sum(r['n'] for r in rr)}")
+        print(f"| {t} | {_nll(runs[t]):.4f} | {' | '.join(cells)} |")
+    chosen = np.zeros(n_cases)
+    rows: list[dict] = [{}] * n_cases
+    p_err = np.zeros(n_cases)
+    flag = np.zeros(n_cases, dtype=bool)
+    for f in range(folds):
+        test, train = fold == f, fold != f
+        t = min(temps, key=lambda t: _nll([r for r, tr in zip(runs[t], train) if tr]))
+        x = np.stack([r["signals"] for r in runs[t]])
+        e = np.array([r["error"] for r in runs[t]])
+        rm = ReviewModel().fit(x[train], e[train], groups[train])
+        p_err[test], flag[test] = rm.predict_proba(x[test]), rm.predict(x[test])
+        for i in np.flatnonzero(test):
+            rows[i], chosen[i] = runs[t][i], t
+    print(f"\ncross-fitted ({folds} folds over {len(set(groups))} patients): temperatures chosen "
+          f"{sorted(set(chosen.tolist()))}, per-tooth NLL {_nll(rows):.4f} (temperature 1: {_nll(runs[1.0]):.4f})")
     err = np.array([r["error"] for r in rows])
-    cands = np.unique(np.r_[conf, 1.0 + 1e-9])
-    def rates(th: float, cf: np.ndarray, er: np.ndarray) -> tuple[float, float]:
-        flag = cf < th
-        return flag[er].mean() if er.any() else 1.0, flag[~er].mean() if (~er).any() else 0.0
-    ok = [(rates(th, conf, err), th) for th in cands if rates(th, conf, err)[1] <= 0.10]
-    (rec, fa), th = max(ok, key=lambda x: (x[0][0], -x[0][1]))
-    print(f"\nchosen on val: temperature {best}, review threshold {th:.4f} "
-          f"(val: {100 * rec:.0f} % of {err.sum()} scans with an error flagged, {100 * fa:.0f} % of {(~err).sum()} others)")
-    trow = [score(c, tempered(best), crowns) for c in test]
-    tc, te = np.array([r["conf"] for r in trow]), np.array([r["error"] for r in trow])
-    rec, fa = rates(th, tc, te)
-    print(f"test: {100 * rec:.0f} % of {te.sum()} scans with an error flagged, {100 * fa:.0f} % of {(~te).sum()} others")
+    x = np.stack([r["signals"] for r in rows])
+    base = np.array([r["conf"] < 0.995 for r in runs[1.0]])
+    e1 = np.array([r["error"] for r in runs[1.0]])
+    print("\n| cases | scans | with an error | flagged of those | flagged of the others |\n|---|---|---|---|---|")
+    kinds = {"all": np.ones(n_cases, bool)} | {k: np.array([kd.split()[0] == k for kd in kinds_])
+                                               for k in ("whole", "extraction", "partial")}
+    kinds |= {s: splits == s for s in ("val", "test")}
+    for name, m in kinds.items():
+        print(f"| {name}, review model (cross-fitted) | {m.sum()} | {err[m].sum()} | {_rates(flag[m], err[m])} |")
+        print(f"| {name}, chain posterior < 0.995 (before) | {m.sum()} | {e1[m].sum()} | {_rates(base[m], e1[m])} |")
+    val = splits == "val"
+    rm = ReviewModel().fit(x[val], err[val], groups[val])
+    print(f"\nfitted on val alone, read on test: {_rates(rm.predict(x[~val]), err[~val])}")
+    best_t = min(temps, key=lambda t: _nll(runs[t]))
+    every = runs[best_t]
+    xa, ea = np.stack([r["signals"] for r in every]), np.array([r["error"] for r in every])
+    final = ReviewModel().fit(xa, ea, groups)
+    print(f"\nfitted on every case (temperature {best_t}): threshold {final.threshold_:.4f}; coefficients "
+          + ", ".join(f"{s} {c:+.2f}" for s, c in zip(SIGNALS, final.fit_.coef)))
+    if save is not None:
+        final.save(save)
+        print(f"review model: {save}")
     if plot is not None:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(4.5, 4.5))
-        for t, rr in ((1.0, [score(c, tempered(1.0), crowns) for c in test]), (best, trow)):
+        fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
+        edges = np.array([0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.0 + 1e-9])
+        for name, rr in (("temperature 1", runs[1.0]), ("cross-fitted temperature", rows)):
             p = np.concatenate([r["tooth_conf"] for r in rr])
             y = np.concatenate([r["tooth_ok"] for r in rr]).astype(float)
-            edges = np.array([0, 0.5, 0.8, 0.9, 0.95, 0.99, 1.0 + 1e-9])
             b = np.digitize(p, edges) - 1
-            xs = [p[b == i].mean() for i in range(len(edges) - 1) if (b == i).any()]
-            ys = [y[b == i].mean() for i in range(len(edges) - 1) if (b == i).any()]
-            ax.plot(xs, ys, "o-", label=f"temperature {t}")
-        ax.plot([0, 1], [0, 1], "k:", lw=1)
-        ax.set_xlabel("posterior of the tooth's number")
-        ax.set_ylabel("share right")
-        ax.set_title("test teeth (simulated cases included)")
-        ax.legend()
+            keep = [i for i in range(len(edges) - 1) if (b == i).any()]
+            axes[0].plot([p[b == i].mean() for i in keep], [y[b == i].mean() for i in keep], "o-", label=name)
+        axes[0].set(xlabel="posterior of the tooth's number", ylabel="share right", title="teeth")
+        e2 = np.array([0, 0.1, 0.2, 0.4, 0.6, 0.8, 1.0 + 1e-9])
+        b = np.digitize(p_err, e2) - 1
+        keep = [i for i in range(len(e2) - 1) if (b == i).any()]
+        axes[1].plot([p_err[b == i].mean() for i in keep], [err[b == i].mean() for i in keep], "o-",
+                     label="review model (cross-fitted)")
+        axes[1].set(xlabel="P(some tooth misnumbered)", ylabel="share with an error", title="scans")
+        for ax in axes:
+            ax.plot([0, 1], [0, 1], "k:", lw=1)
+            ax.legend(fontsize=8)
+        fig.suptitle(f"val + test and their simulated cases ({n_cases}), out of fold", fontsize=9)
         fig.tight_layout()
         fig.savefig(plot, dpi=110)
-        print(f"reliability diagram: {plot}")
+        print(f"reliability diagrams: {plot}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=Path, required=True, help="the pickle of benchmarks/numbering.py --cache")
+    ap.add_argument("--runs", type=Path, default=None, help="the pickle of benchmarks/numbering.py --cache")
     ap.add_argument("--crowns", type=Path, default=None, help="model folder with crowns.pt (default: bundled)")
     ap.add_argument("--arch", type=Path, default=None, help="chain model: a model folder or an arch JSON")
     ap.add_argument("--tables", nargs="+", default=["gt", "numbering", "extraction", "third", "partial"])
@@ -289,11 +347,21 @@ def main() -> None:
     ap.add_argument("--crown-weight", type=float, default=None, help="set the chain model's crown weight")
     ap.add_argument("--temperature", type=float, default=None, help="set the chain model's temperature")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--calibrate", action="store_true",
-                    help="fit the chain model's temperature and the review threshold on val (whole, extraction and "
-                         "partial cases), read them on test")
-    ap.add_argument("--plot", type=Path, default=None, help="with --calibrate: the reliability diagram (PNG)")
+    ap.add_argument("--review", action="store_true",
+                    help="per-tooth calibration (temperature) and the review model, cross-fitted over the patients "
+                         "of the val + test scans and their simulated extraction and partial cases")
+    ap.add_argument("--temperatures", type=float, nargs="+", default=[1.0, 2.0, 3.0, 5.0])
+    ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--save-review", type=Path, default=None, help="with --review: write the review model (JSON)")
+    ap.add_argument("--plot", type=Path, default=None, help="with --review: the reliability diagrams (PNG)")
+    ap.add_argument("--dump", type=Path, default=None, help="with --review: every case's scores (pickle)")
+    ap.add_argument("--from-dump", type=Path, default=None, help="--review on the scores of an earlier --dump")
     args = ap.parse_args()
+    if args.from_dump is not None:
+        review(pickle.loads(args.from_dump.read_bytes()), args.folds, args.save_review, args.plot)
+        return
+    if args.runs is None:
+        ap.error("--runs is needed (or --from-dump)")
     cases = base_cases(pickle.loads(args.runs.read_bytes()))
     crowns = load_crown_model(args.crowns)
     if crowns is None:
@@ -310,11 +378,14 @@ def main() -> None:
                 m = ArchModel.load(args.arch) if args.arch and args.arch.suffix == ".json" else load_arch_model(args.arch)
                 m.type_weight, m.crown_weight = tw, cw
                 variants[f"type {tw} crown {cw}"] = (m, cached)
-    if args.calibrate:
+    if args.review:
         rng = np.random.default_rng(args.seed)
         every = cases + [e for c in cases for t in (4, 5) if (e := extraction_case(c, t)) is not None]
         every += [p for c in cases for p in partial_cases(c, rng)]
-        calibrate(every, arch, cached, args.plot)
+        scored = score_all(every, arch, cached, tuple(sorted(set(args.temperatures) | {1.0})))
+        if args.dump is not None:
+            args.dump.write_bytes(pickle.dumps(scored))
+        review(scored, args.folds, args.save_review, args.plot)
         return
     if "gt" in args.tables:
         table_gt(cases, crowns)

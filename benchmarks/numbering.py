@@ -1,4 +1,4 @@
-"""The whole-arch numbering (toothseg.numbering) on real scans: identification, jaw, review flags,
+"""The whole-arch numbering (toothseg.numbering) on real scans: identification, jaw,
 missing teeth (issue [numbering]).
 
 Runs the pipeline once per scan of the chosen splits with the jaw detected, records what
@@ -7,9 +7,6 @@ networks' mesh, the geometric jaw prior), then scores on the full scans:
 
 * ``numbering``: FDI identification (pooled over teeth and mean per scan), area accuracy, jaw
   right, without refinement (the 16k-face shared scans barely need it), per split and source;
-* ``review``: every scan's confidence against whether its numbering has an error, as a curve
-  (share of scans with an error flagged against share of correct scans flagged) and the
-  confusion at :data:`toothseg.numbering.REVIEW_THRESHOLD`;
 * ``missing``: each scan again with one ground-truth tooth removed at the numbering stage
   (its instance(s) made gingiva, the gap left open), every tooth of every scan in turn;
   identification of the remaining teeth per FDI position (type 1..8);
@@ -22,7 +19,7 @@ scans (source transfer of the numbering's statistics; the networks stay the bund
 made to return every frame upside down, to count the scans the pipeline turns over (and score them).
 
     nice .venv/bin/python benchmarks/numbering.py --splits val test [--arch FILE | --hold-out SOURCE ...] \\
-        [--limit N] [--plot docs/review_flags.png] [--skip-missing] [--cache RUNS.pkl]
+        [--limit N] [--skip-missing] [--cache RUNS.pkl]
 """
 
 from __future__ import annotations
@@ -39,7 +36,7 @@ from toothseg import numbering, pipeline
 from toothseg.data import SharedDataset, find_shared_data
 from toothseg.fdi import tooth_type
 from toothseg.metrics import face_accuracy, tooth_overlaps
-from toothseg.numbering import REVIEW_THRESHOLD, ArchModel, fit_arch_model, load_arch_model
+from toothseg.numbering import ArchModel, fit_arch_model, load_arch_model
 from toothseg.orient import Frame
 from toothseg.simplify import backproject
 
@@ -85,8 +82,7 @@ def score(run: dict, model: ArchModel, inst: np.ndarray | None = None, drop: int
     teeth = [t for t in tooth_overlaps(full, labels, gt).values() if t["in_gt"]]
     ok = [bool(t["identified"]) for t in teeth]
     return {"acc": face_accuracy(full, labels, gt), "n": len(ok), "k": sum(ok), "jaw_ok": num.jaw == item.jaw,
-            "conf": num.confidence, "review": num.needs_review,
-            "numbering_error": num.jaw != item.jaw or any(t["error"] == "number" for t in teeth)}
+            "conf": num.confidence}
 
 
 def _ident(rows: list[dict]) -> str:
@@ -112,47 +108,6 @@ def table_numbering(runs: list[dict], model: ArchModel, no_prior: bool = False) 
            for r in rows if r["k"] < r["n"]]
     print("\nscans with a numbering error:", "; ".join(bad) or "none")
     return rows
-
-
-def table_review(rows: list[dict], plot: Path | None) -> None:
-    """Flags against errors: a scan has an error when a ground-truth tooth is not identified (or the
-    jaw is wrong), a numbering error when a tooth is outlined right but numbered wrong (or the jaw)."""
-    conf = np.array([r["conf"] for r in rows])
-    kinds = {"any error": np.array([r["k"] < r["n"] or not r["jaw_ok"] for r in rows]),
-             "numbering error": np.array([r["numbering_error"] for r in rows])}
-    for split in ("val", "test", None):
-        sel = np.array([split is None or r["split"] == split for r in rows])
-        flag = conf[sel] < REVIEW_THRESHOLD
-        line = "; ".join(f"{name}: {(flag & e[sel]).sum()}/{e[sel].sum()} flagged, the others "
-                         f"{(flag & ~e[sel]).sum()}/{(~e[sel]).sum()}" for name, e in kinds.items())
-        print(f"\nreview flags at REVIEW_THRESHOLD = {REVIEW_THRESHOLD}, {split or 'val + test'}: {line}")
-    print("\n| threshold | scans with an error flagged | correct scans flagged | with a numbering error flagged | "
-          "without one flagged |\n|---|---|---|---|---|")
-    err, num = kinds["any error"], kinds["numbering error"]
-    for t in (0.5, 0.7, 0.9, 0.95, 0.99, 0.995, 0.999):
-        print(f"| {t} | {(conf[err] < t).sum()}/{err.sum()} | {(conf[~err] < t).sum()}/{(~err).sum()} | "
-              f"{(conf[num] < t).sum()}/{num.sum()} | {(conf[~num] < t).sum()}/{(~num).sum()} |")
-    if plot is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(4.8, 4))
-        ths = np.r_[0.0, np.unique(conf), 1.0 + 1e-9]
-        for name, e in kinds.items():
-            tpr = [(conf[e] < t).mean() for t in ths]
-            fpr = [(conf[~e] < t).mean() for t in ths]
-            ax.step(fpr, tpr, where="post", label=f"{name} ({e.sum()} scans)")
-            ax.plot((conf[~e] < REVIEW_THRESHOLD).mean(), (conf[e] < REVIEW_THRESHOLD).mean(), "ko")
-        ax.set_xlabel("scans without the error flagged")
-        ax.set_ylabel("scans with the error flagged")
-        ax.set_title(f"review flags, {len(rows)} val + test scans (dot: threshold {REVIEW_THRESHOLD})", fontsize=9)
-        ax.legend(loc="lower right", fontsize=8)
-        fig.tight_layout()
-        from toothseg.render import save_png
-
-        print(f"curve: {save_png(fig, plot)}")
 
 
 def table_missing(runs: list[dict], model: ArchModel) -> None:
@@ -209,7 +164,6 @@ def main() -> None:
     ap.add_argument("--splits", nargs="+", default=["val", "test"])
     ap.add_argument("--arch", type=Path, default=None, help="chain model: a model folder or an arch JSON")
     ap.add_argument("--limit", type=int, default=None)
-    ap.add_argument("--plot", type=Path, default=None, help="write the review-flag curve here (PNG)")
     ap.add_argument("--hold-out", nargs="+", default=[],
                     help="per source: fit the chain model without it (train split of the others), score only it")
     ap.add_argument("--skip-missing", action="store_true")
@@ -242,7 +196,6 @@ def main() -> None:
         return
     model = ArchModel.load(args.arch) if args.arch and args.arch.suffix == ".json" else load_arch_model(args.arch)
     rows = table_numbering(runs, model)
-    table_review(rows, args.plot)
     table_real_missing(rows)
     if not args.skip_missing:
         table_missing(runs, model)

@@ -70,7 +70,7 @@ def test_numbering_with_missing_teeth(synthetic_model, jaw, missing):
     num = synthetic_model.number(a.mesh, a.labels, _type_probs(a.mesh, a.labels, seed=1), jaw=jaw)
     assert num.jaw == jaw
     assert np.mean(num.labels == a.labels) > 0.999
-    assert not num.needs_review
+    assert num.confidence > 0.9
 
 
 @pytest.mark.parametrize("jaw", ["upper", "lower"])
@@ -106,7 +106,7 @@ def test_shifted_types_are_undone_by_the_arch(synthetic_model):
 
 def test_confidence_drops_when_the_evidence_is_ambiguous(synthetic_model):
     """One premolar alone, type probabilities that say nothing, moved onto x = 0: first or second
-    premolar, left or right, cannot be told, and the scan is flagged. (A segment of several
+    premolar, left or right, cannot be told. (A segment of several
     teeth would not do: the direction of their offsets tells the side.)"""
     a = make_arch("upper", n_faces=8000, seed=10)
     g = a.labels
@@ -117,7 +117,6 @@ def test_confidence_drops_when_the_evidence_is_ambiguous(synthetic_model):
     moved = Mesh(a.mesh.vertices - np.array([centre, 0.0, 0.0]), a.mesh.faces)
     unsure = synthetic_model.number(moved, seg, np.full((len(g), 8), 1.0 / 8), jaw="upper")
     assert sure.confidence > 0.9 > unsure.confidence
-    assert unsure.needs_review and not sure.needs_review
     assert np.all((sure.tooth_confidence > 0) & (sure.tooth_confidence <= 1))
 
 

@@ -12,7 +12,7 @@ from toothseg.cli import main
 from toothseg.errors import InputError
 from toothseg.io import write_ply
 from toothseg.orient import (
-    Frame, JawDetector, canonical_frame, detect_jaw, jaw_features, largest_plane, left_sign, resolve_jaw,
+    Frame, JawDetector, Orienter, canonical_frame, detect_jaw, jaw_features, largest_plane, left_sign, resolve_jaw,
 )
 from toothseg.synth import make_arch
 
@@ -147,3 +147,31 @@ def test_shared_scans_orient_by_their_labels(shared_data):
         dx = c[teeth & is_left(lab), 0].mean() - c[teeth & ~is_left(lab), 0].mean()
         assert np.sign(dx) == left_sign(scan.jaw)
         assert detect_jaw(mc) == scan.jaw
+
+
+
+
+def _heightfield(rx: float, ry: float, n: int = 60) -> Mesh:
+    """An open surface z = a ridge over an ellipse of half-axes rx, ry (mm) with cusp-like bumps."""
+    u, v = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n), indexing="ij")
+    x, y = rx * 1.3 * u, ry * 1.3 * v
+    r2 = (x / rx) ** 2 + (y / ry) ** 2
+    z = 6.0 * np.exp(-2.0 * r2) * (1.0 + 0.2 * np.cos(1.5 * x) * np.cos(1.5 * y))
+    idx = np.arange(n * n).reshape(n, n)
+    q = np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(-1, 4)
+    return Mesh(np.c_[x.ravel(), y.ravel(), z.ravel()], np.r_[q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+
+
+def test_a_straight_segment_is_oriented_and_a_round_layer_refused():
+    """A straight segment scanned alone (a ridge of crowns 40 mm long, 10 mm wide) leaves no empty
+    sector around its centre: it is taken as a segment, its long axis made canonical x, where the
+    rule before refused it; a round crown layer (a dome) is still refused as no dental arch."""
+    bar = _heightfield(20.0, 5.0).transformed(_pose(3))
+    with pytest.raises(InputError, match="no dental arch"):
+        Orienter(segment_aspect=np.inf).frame(bar)
+    canon = canonical_frame(bar).apply(bar).face_centroids
+    top = canon[:, 2] > np.quantile(canon[:, 2], 0.7)
+    extent = np.ptp(canon[top], axis=0)
+    assert extent[0] > 2 * extent[1]
+    with pytest.raises(InputError, match="no dental arch"):
+        canonical_frame(_heightfield(10.0, 10.0).transformed(_pose(4)))

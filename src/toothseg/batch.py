@@ -52,8 +52,8 @@ SAVE_EVERY_S = 2.0
 COLUMNS = ("file", "status", "jaw", "teeth", "n_teeth", "confidence", "needs_review", "reviewed", "seconds", "warnings",
            "error", "outputs", "input_stamp", "settings")
 """Summary columns. ``teeth`` FDI numbers separated by spaces; ``confidence`` the probability of
-the scan's numbering and ``needs_review`` (``yes``/``no``) whether it is under
-:data:`toothseg.numbering.REVIEW_THRESHOLD`; ``reviewed`` (``yes``/``no``) whether a person
+the scan's numbering and ``needs_review`` (``yes``/``no``) whether the review model flags it
+(:class:`toothseg.doubt.ReviewModel`); ``reviewed`` (``yes``/``no``) whether a person
 has corrected and saved the outputs (``toothseg review``, :mod:`toothseg.review.store`; a scan
 segmented again is ``no`` again); ``warnings`` (the input repairs)
 and ``outputs`` (file names relative to the output folder) separated by ``"; "``;

@@ -370,15 +370,10 @@ def load_crown_model(model: str | Path | None = None, inference: bool = False) -
     """The crown network of a model directory (or bundled model by name; default: the bundled
     default), the bundled default's where the directory has none, None where neither has one
     (``inference``: :meth:`CrownClassifier.load`)."""
-    from .nets.predict import BUNDLED, default_model_dir
+    from .nets.predict import model_file
 
-    d = Path(model) if model is not None else default_model_dir()
-    if model is not None and str(model) in BUNDLED and not d.exists():
-        d = default_model_dir(str(model))
-    for where in (d, default_model_dir()):
-        if (where / CROWN_FILE).is_file():
-            return CrownClassifier.load(where, inference)
-    return None
+    f = model_file(model, CROWN_FILE)
+    return None if f is None else CrownClassifier.load(f.parent, inference)
 
 
 def dataset_pools(data: str | Path | Sequence[str | Path], split: str, sources: list[str] | None = None,

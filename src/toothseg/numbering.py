@@ -22,7 +22,8 @@ Every learned density is mixed with a broad outlier density (:attr:`ArchModel.ou
 merged or cut tooth costs a bounded amount. :meth:`ArchModel.number` scores both jaws (the geometric
 :class:`~toothseg.orient.JawDetector` as their prior), decodes the best numbering by Viterbi and the
 per-tooth posteriors by forward–backward; the probability of the whole chosen numbering (jaw and
-positions) is the scan's confidence (:data:`REVIEW_THRESHOLD`).
+positions) is the scan's confidence; whether a person should review the scan is
+:mod:`toothseg.doubt`'s to say, from it and the other signals of the numbering.
 """
 
 from __future__ import annotations
@@ -39,12 +40,12 @@ from .errors import reading
 from .fdi import JAWS, Jaw, fdi_from, jaw_of, left_sign
 from .io.atomic import write_text_atomic
 from .mesh import Mesh
-from .nets.predict import BUNDLED, default_model_dir
+from .nets.predict import default_model_dir, model_file
 from .crowns import MIRROR_CLASS, CrownClassifier, chain_tangents, crown_class
 from .teeth import arch_order, arch_parameter, segment_instances
 
 __all__ = [
-    "ARCH_FILE", "ABSENCE_FLOOR", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE", "REVIEW_THRESHOLD",
+    "ARCH_FILE", "ABSENCE_FLOOR", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE",
     "position_fdi", "fdi_position", "TeethDescriptors",
     "arch_parameter", "describe_teeth", "Numbering", "ArchModel",
 ]
@@ -54,11 +55,6 @@ ARCH_FILE = "arch.json"
 N_POS = 16
 #: tooth type 1..8 of each of the 16 chain positions (−x end first)
 POS_TYPE = np.r_[np.arange(8, 0, -1), np.arange(1, 9)]
-#: a scan whose numbering (jaw and every tooth's number together) has a posterior probability
-#: under this is flagged ``needs_review``. The model counts its cues as independent, so it is
-#: overconfident: on the 72 shared val + test scans every scan with a numbering error had < 0.995
-#: and 61 of the 64 others more (chosen there, as the issue asks: docs/RESULTS.md, "Review flags")
-REVIEW_THRESHOLD = 0.995
 _MAX_STEP = 5  # learned offset densities for steps of up to 4 skipped teeth; longer ones composed
 #: variance (mm²) added to every learned size covariance: patients differ more than any one source shows
 _SIZE_FLOOR = 0.5
@@ -202,8 +198,9 @@ def _robust(logpdf: np.ndarray, outlier: float, log_floor: float) -> np.ndarray:
 class Numbering:
     """Result of :meth:`ArchModel.number`: ``labels`` (F,) FDI per face, the ``jaw`` and
     ``p_jaw`` its probability, ``tooth_fdi`` / ``tooth_confidence`` per instance (arch order; the
-    posterior of its number), ``confidence`` the probability of the whole numbering, and
-    ``needs_review`` (``confidence < threshold``)."""
+    posterior of its number), ``confidence`` the probability of the whole numbering, ``ids`` the
+    instances (arch order) and ``evidence`` what the model saw of them
+    (:class:`TeethDescriptors`, for :func:`toothseg.doubt.scan_signals`)."""
 
     labels: np.ndarray
     jaw: Jaw
@@ -211,8 +208,8 @@ class Numbering:
     tooth_fdi: np.ndarray
     tooth_confidence: np.ndarray
     confidence: float
-    needs_review: bool
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    evidence: TeethDescriptors | None = None
 
     def per_fdi(self) -> dict[int, float]:
         """FDI number → confidence (the lowest, if two instances share the number)."""
@@ -236,7 +233,6 @@ class ArchModel:
     shrink : pseudo-count pulling each learned covariance toward its pooled (or composed) prior.
     p_min : floor of the pooled type probabilities.
     shift_sd : the least prior spread (mm) of the arch's shift in x (the frame's x = 0 off the midline).
-    review_threshold : scans whose numbering is less likely than this get ``needs_review``.
     absence_floor : per tooth type (index 1..8), the least probability that it is missing
         (:data:`ABSENCE_FLOOR`), applied when fitting.
     temperature : every log-density is divided by it before decoding: the model counts its cues
@@ -246,7 +242,6 @@ class ArchModel:
 
     def __init__(self, outlier: float = 0.02, repeat: float = np.log(1e-3), end_weight: float = 0.5,
                  type_weight: float = 1.0, crown_weight: float = 2.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
-                 review_threshold: float = REVIEW_THRESHOLD,
                  absence_floor: Sequence[float] = ABSENCE_FLOOR, temperature: float = 1.0) -> None:
         self.outlier = outlier
         self.repeat = repeat
@@ -256,7 +251,6 @@ class ArchModel:
         self.shrink = shrink
         self.p_min = p_min
         self.shift_sd = shift_sd
-        self.review_threshold = review_threshold
         self.absence_floor = tuple(float(f) for f in absence_floor)
         self.temperature = temperature
         self.stats_: dict[str, dict[str, np.ndarray]] = {}
@@ -478,7 +472,7 @@ class ArchModel:
         d = describe_teeth(mesh, inst, type_probs, crowns)
         if len(d) == 0:
             j = jaw or ("upper" if (jaw_prior or 0.5) >= 0.5 else "lower")
-            return Numbering(np.zeros(mesh.n_faces, np.int64), j, 1.0, np.zeros(0, np.int64), np.zeros(0), 1.0, False)
+            return Numbering(np.zeros(mesh.n_faces, np.int64), j, 1.0, np.zeros(0, np.int64), np.zeros(0), 1.0)
         jaws = (jaw,) if jaw is not None else JAWS
         pu = 0.5 if jaw_prior is None else float(np.clip(jaw_prior, 1e-6, 1 - 1e-6))
         res = {j: self._score(d, j) for j in jaws}
@@ -492,15 +486,14 @@ class ArchModel:
         lut = np.zeros(int(np.asarray(inst).max()) + 1, dtype=np.int64)
         lut[d.ids] = fdi
         return Numbering(lut[np.asarray(inst, dtype=np.int64)], best, p_jaw, fdi,
-                         np.clip(post[np.arange(len(d)), path] * p_jaw, 0.0, 1.0), conf,
-                         conf < self.review_threshold, d.ids)
+                         np.clip(post[np.arange(len(d)), path] * p_jaw, 0.0, 1.0), conf, d.ids, d)
 
     # ------------------------------------------------------------------ storage
     def params(self) -> dict:
         return {"outlier": self.outlier, "repeat": self.repeat, "end_weight": self.end_weight,
                 "type_weight": self.type_weight, "crown_weight": self.crown_weight, "shrink": self.shrink,
                 "p_min": self.p_min, "shift_sd": self.shift_sd,
-                "review_threshold": self.review_threshold, "absence_floor": list(self.absence_floor),
+                "absence_floor": list(self.absence_floor),
                 "temperature": self.temperature}
 
     def save(self, path: str | Path) -> Path:
@@ -521,12 +514,7 @@ class ArchModel:
 def load_arch_model(model: str | Path | None = None) -> ArchModel:
     """The chain model of a model directory (``ARCH_FILE``), or of a bundled model by name
     (default: the bundled default model); a directory without one gets the bundled default's."""
-    d = Path(model) if model is not None else default_model_dir()
-    if model is not None and str(model) in BUNDLED and not d.exists():
-        d = default_model_dir(str(model))
-    f = d / ARCH_FILE
-    if not f.is_file():
-        f = default_model_dir() / ARCH_FILE
+    f = model_file(model, ARCH_FILE) or default_model_dir() / ARCH_FILE
     with reading(f):
         return ArchModel.load(f)
 

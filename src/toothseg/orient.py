@@ -171,6 +171,9 @@ class Orienter:
     arch_quantile : the faces above this area quantile of height form the crown layer (x, y, origin).
     n_bins : angular bins for the arch's opening.
     search_deg : the parabola fit searches ± this many degrees around the opening, at 1° steps.
+    segment_aspect : a crown layer with no opening around its centre is a straight segment (a
+        posterior or anterior part scanned alone) when its in-plane extent is at least this many
+        times longer than wide; anything rounder is refused as no dental arch.
     """
 
     def __init__(
@@ -182,6 +185,7 @@ class Orienter:
         arch_quantile: float = 0.7,
         n_bins: int = 72,
         search_deg: float = 35.0,
+        segment_aspect: float = 2.0,
     ) -> None:
         self.plane_angle_deg = plane_angle_deg
         self.min_plane_fraction = min_plane_fraction
@@ -190,6 +194,7 @@ class Orienter:
         self.arch_quantile = arch_quantile
         self.n_bins = n_bins
         self.search_deg = search_deg
+        self.segment_aspect = segment_aspect
 
     def frame(self, mesh: Mesh) -> Frame:
         """The canonical :class:`Frame` of ``mesh`` (which is not changed)."""
@@ -239,6 +244,16 @@ class Orienter:
             z = vec[:, 0] * (1.0 if vec[:, 0] @ z0 >= 0 else -1.0)
         return z, "intraoral"
 
+    def _segment_direction(self, d: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Unit 2-vector across a straight segment (its least in-plane axis, the sign by the skew of
+        the crown layer along it): which end of the arch the segment came from is the numbering's
+        to find (it scores a partial arch in every in-plane turn). Refuses a rounder layer."""
+        ev, vec = np.linalg.eigh(np.cov(d.T, aweights=w))
+        if ev[1] < self.segment_aspect ** 2 * max(ev[0], 1e-12):
+            raise InputError("no dental arch found: the crown layer surrounds its centre in every direction")
+        minor = vec[:, 0]
+        return minor if w @ (d @ minor) ** 3 >= 0 else -minor
+
     @staticmethod
     def _plane_basis(points: np.ndarray, weights: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """An orthonormal in-plane basis tied to the data (so results do not depend on the input pose)."""
@@ -255,7 +270,7 @@ class Orienter:
         b = np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
         occupied = np.bincount(b, weights=w, minlength=nb) > 0.002 * w.sum()
         if occupied.all():
-            raise InputError("no dental arch found: the crown layer surrounds its centre in every direction")
+            return self._segment_direction(d, w)
         # widest circular run of empty bins
         start = int(np.argmax(occupied))  # an occupied bin: runs never wrap past it
         ring = np.roll(~occupied, -start)

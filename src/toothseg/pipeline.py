@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .crowns import CrownClassifier, load_crown_model, recover_crowns
+from .doubt import ReviewModel, load_review_model, scan_signals
 from .errors import InputError
 from .fdi import Jaw, fdi_from, left_sign
 from .features import compute_features
@@ -43,8 +44,9 @@ class Segmentation:
     ``repairs``: those of :func:`toothseg.validate.check_scan` and a turned-over frame. From the numbering
     (:class:`toothseg.numbering.ArchModel`): ``jaw_probability``, ``tooth_confidence`` (FDI → the
     posterior of its number), ``scan_confidence`` (the probability of the whole numbering, jaw
-    included) and ``needs_review`` (the numbering in doubt, or a region shaped like a crown that the
-    crown network could not resolve: :func:`toothseg.crowns.recover_crowns`).
+    included); from :class:`toothseg.doubt.ReviewModel`: ``doubt``, the probability that some tooth
+    is misnumbered, and ``needs_review`` (that doubt over the review model's threshold, or a region
+    shaped like a crown that the crown network could not resolve: :func:`toothseg.crowns.recover_crowns`).
     """
 
     labels: np.ndarray
@@ -58,6 +60,7 @@ class Segmentation:
     jaw_probability: float = 1.0
     tooth_confidence: dict[int, float] = field(default_factory=dict)
     scan_confidence: float = 1.0
+    doubt: float = 0.0
     needs_review: bool = False
 
     @property
@@ -69,7 +72,8 @@ class Segmentation:
     def review(self) -> dict:
         """The numbering's confidence as written to the JSON output."""
         found = set(self.teeth)
-        return {"needs_review": self.needs_review, "confidence": round(self.scan_confidence, 4),
+        return {"needs_review": self.needs_review, "doubt": round(self.doubt, 4),
+                "confidence": round(self.scan_confidence, 4),
                 "jaw_probability": round(self.jaw_probability, 4),
                 "tooth_confidence": {str(k): round(v, 4) for k, v in sorted(self.tooth_confidence.items())
                                      if k in found}}
@@ -93,6 +97,8 @@ class Segmenter:
     crowns : the crown network (:class:`toothseg.crowns.CrownClassifier`), a model directory
         holding one, None: the one stored with ``model`` (else the bundled default's), or False: none
         (the numbering from the face types alone).
+    review : the review flag's model (:class:`toothseg.doubt.ReviewModel`), a model directory holding
+        one, or None: the one stored with ``model`` (else the bundled default's).
     """
 
     def __init__(
@@ -106,6 +112,7 @@ class Segmenter:
         min_tooth_prob: float = 0.02,
         arch: ArchModel | str | Path | None = None,
         crowns: CrownClassifier | str | Path | bool | None = None,
+        review: ReviewModel | str | Path | None = None,
     ) -> None:
         self.model = model
         self.target_faces = target_faces
@@ -116,6 +123,7 @@ class Segmenter:
         self.min_tooth_prob = min_tooth_prob
         self.arch = arch
         self.crowns = crowns
+        self.review = review
 
     def _bundle(self) -> NetBundle:
         if not isinstance(self.model, NetBundle):
@@ -127,6 +135,12 @@ class Segmenter:
             where = self.arch if self.arch is not None else self.model
             self.arch = load_arch_model(where if not isinstance(where, NetBundle) else None)
         return self.arch
+
+    def _review(self) -> ReviewModel:
+        if not isinstance(self.review, ReviewModel):
+            where = self.review if self.review is not None else self.model
+            self.review = load_review_model(where if not isinstance(where, NetBundle) else None)
+        return self.review
 
     def _crowns(self) -> CrownClassifier | None:
         if self.crowns is False:
@@ -196,6 +210,7 @@ class Segmenter:
         step("numbering")
         num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given, crowns=crowns)
         jaw_, fdi_small = num.jaw, num.labels
+        doubt = float(self._review().predict_proba(scan_signals(num))[0])
         classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
         side = small.face_centroids[:, 0] * left_sign(jaw_) > 0
         cnn = fdi_from(jaw_, side, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
@@ -214,8 +229,8 @@ class Segmenter:
         step("done")
         timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
         return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings, notes,
-                            jaw_probability=num.p_jaw, scan_confidence=num.confidence,
-                            needs_review=num.needs_review or unresolved > 0,
+                            jaw_probability=num.p_jaw, scan_confidence=num.confidence, doubt=doubt,
+                            needs_review=doubt > self._review().threshold_ or unresolved > 0,
                             tooth_confidence=num.per_fdi())
 
     def _networks(self, full: Mesh, step: Callable[[str], None]) -> tuple[Mesh, np.ndarray, np.ndarray]:

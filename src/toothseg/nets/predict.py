@@ -63,6 +63,18 @@ def default_model_dir(name: str = "default") -> Path:
     return Path(str(files("toothseg"))) / "models" / name
 
 
+def model_file(model: str | Path | None, filename: str) -> Path | None:
+    """``filename`` of a model directory (or of a bundled model by name; None: the bundled
+    default), else the bundled default's; None where neither has it."""
+    d = Path(model) if model is not None else default_model_dir()
+    if model is not None and str(model) in BUNDLED and not d.exists():
+        d = default_model_dir(str(model))
+    for where in (d, default_model_dir()):
+        if (where / filename).is_file():
+            return where / filename
+    return None
+
+
 def save_model(bundle: NetBundle, directory: str | Path) -> Path:
     """Write ``bundle`` (torch networks) to ``directory`` (created); returns the directory."""
     import torch

@@ -1,0 +1,201 @@
+"""Doubt about a scan's teeth: which scans a person should review (issue [crowns], item 5).
+
+The chain model's posterior (:class:`toothseg.numbering.Numbering`) counts its cues as
+independent and is overconfident, so one hand-set cut on it flags about half of the scans that
+hold an error. A scan's doubt is read instead from several signals of the numbering
+(:func:`scan_signals`): the chain's posterior, its weakest tooth and its jaw; how far the crown
+network (:mod:`toothseg.crowns`) and the pooled face types disagree with the numbers chosen;
+teeth the crown network finds unlike a crown; fragments, repeated positions and gaps in the
+chain. :class:`ReviewModel` is a logistic regression over them, fitted on scans held out from
+every network's training (``benchmarks/crowns.py --review``: the val and test scans and the
+extraction and partial cases simulated from them, cross-fitted over patients); its output is the
+probability that some tooth of the scan is misnumbered, and its threshold is chosen on held-out
+folds for at most :attr:`ReviewModel.false_alarms` of the scans without an error flagged.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .crowns import crown_class
+from .errors import reading
+from .fdi import tooth_type
+from .io.atomic import write_text_atomic
+from .nets.predict import default_model_dir, model_file
+from .numbering import Numbering, fdi_position
+
+__all__ = ["SIGNALS", "REVIEW_FILE", "scan_signals", "group_folds", "ReviewModel", "load_review_model"]
+
+#: the review model's file in a model directory (beside the chain model)
+REVIEW_FILE = "review.json"
+
+#: names of :func:`scan_signals`' entries, in order
+SIGNALS = ("numbering", "weakest_tooth", "jaw", "crown_doubt", "crown_disagreements", "type_doubt",
+           "type_disagreements", "not_a_crown", "fragments", "repeats", "gaps", "n_teeth")
+
+_EPS = 1e-9
+
+
+def _logit(p: np.ndarray | float) -> np.ndarray:
+    p = np.clip(np.asarray(p, dtype=np.float64), _EPS, 1.0 - _EPS)
+    return np.log(p) - np.log1p(-p)
+
+
+def scan_signals(num: Numbering) -> np.ndarray:
+    """(len(SIGNALS),) doubt signals of one numbering: logits of the whole numbering's posterior,
+    of its least sure tooth's and of the jaw's; the largest log-ratio of the crown network's best
+    class to the chosen number's class, and the teeth where they differ (both directions of reading
+    a crown counted, :class:`toothseg.numbering.TeethDescriptors`); the same for the pooled face
+    types; the largest "not a crown" probability; instances under half the median area, repeated
+    positions (one tooth in two pieces), positions skipped inside the chain; and the count of teeth."""
+    d = num.evidence
+    k = len(num.tooth_fdi)
+    out = dict.fromkeys(SIGNALS, 0.0)
+    out["numbering"] = float(_logit(num.confidence))
+    out["jaw"] = float(_logit(num.p_jaw))
+    out["n_teeth"] = float(k)
+    if k == 0 or d is None:
+        out["weakest_tooth"] = out["numbering"]
+        return np.array([out[s] for s in SIGNALS])
+    out["weakest_tooth"] = float(_logit(num.tooth_confidence.min()))
+    if d.crown_prob is not None:
+        cp = d.crown_prob if d.crown_prob_rev is None else np.maximum(d.crown_prob, d.crown_prob_rev)
+        chosen = cp[np.arange(k), crown_class(num.tooth_fdi)]
+        best = cp[:, 1:].max(1)
+        out["crown_doubt"] = float(np.max(np.log(best + _EPS) - np.log(chosen + _EPS)))
+        out["crown_disagreements"] = float(np.sum(chosen < best))
+        out["not_a_crown"] = float(cp[:, 0].max())
+    tp = d.type_prob
+    chosen_t = tp[np.arange(k), tooth_type(num.tooth_fdi) - 1]
+    out["type_doubt"] = float(np.max(np.log(tp.max(1) + _EPS) - np.log(chosen_t + _EPS)))
+    out["type_disagreements"] = float(np.sum(chosen_t < tp.max(1)))
+    out["fragments"] = float(np.sum(d.weight < 0.5))
+    pos = np.sort(fdi_position(num.jaw, num.tooth_fdi))
+    out["repeats"] = float(np.sum(np.diff(pos) == 0))
+    out["gaps"] = float(np.sum(np.clip(np.diff(pos) - 1, 0, None)))
+    return np.array([out[s] for s in SIGNALS])
+
+
+@dataclass
+class _Fit:
+    mean: np.ndarray
+    scale: np.ndarray
+    coef: np.ndarray
+    intercept: float
+
+
+def _fit_logistic(x: np.ndarray, y: np.ndarray, l2: float) -> _Fit:
+    """L2-penalised logistic regression on standardised signals (scipy's L-BFGS on the exact
+    gradient); unweighted, so that its probabilities are calibrated (the flag's threshold is
+    chosen apart, :meth:`ReviewModel.choose_threshold`)."""
+    from scipy.optimize import minimize
+
+    mean, scale = x.mean(0), x.std(0) + 1e-6
+    z = (x - mean) / scale
+    w = np.full(len(y), 1.0 / len(y))
+
+    def loss(b: np.ndarray) -> tuple[float, np.ndarray]:
+        s = z @ b[1:] + b[0]
+        p = 1.0 / (1.0 + np.exp(-s))
+        ll = np.sum(w * (np.logaddexp(0.0, s) - y * s)) + 0.5 * l2 * b[1:] @ b[1:] / len(y)
+        g = w * (p - y)
+        return float(ll), np.r_[g.sum(), z.T @ g + l2 * b[1:] / len(y)]
+
+    b = minimize(loss, np.zeros(x.shape[1] + 1), jac=True, method="L-BFGS-B").x
+    return _Fit(mean, scale, b[1:], float(b[0]))
+
+
+def group_folds(groups: np.ndarray, k: int) -> np.ndarray:
+    """Fold index per sample, whole groups (patients) kept in one fold, deterministic."""
+    uniq = np.unique(groups)
+    order = np.random.default_rng(0).permutation(len(uniq))
+    fold_of = dict(zip(uniq[order].tolist(), (np.arange(len(uniq)) % k).tolist()))
+    return np.array([fold_of[g] for g in groups.tolist()])
+
+
+class ReviewModel:
+    """P(some tooth of the scan misnumbered) from :func:`scan_signals`, and the review flag.
+
+    Parameters
+    ----------
+    l2 : ridge penalty of the logistic regression (on standardised signals).
+    false_alarms : the largest share of scans without an error that the threshold may flag.
+    folds : folds (over ``groups``, e.g. patients) of the cross-fitting that chooses the threshold.
+    """
+
+    def __init__(self, l2: float = 1.0, false_alarms: float = 0.10, folds: int = 5) -> None:
+        self.l2 = l2
+        self.false_alarms = false_alarms
+        self.folds = folds
+        self.fit_: _Fit | None = None
+        self.threshold_ = 0.5
+
+    def fit(self, x: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None) -> "ReviewModel":
+        """Fit on (N, len(SIGNALS)) signals and (N,) error indicators; the threshold from the
+        out-of-fold probabilities of the cross-fitting over ``groups`` (default: each scan its own)."""
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=bool)
+        groups = np.arange(len(y)) if groups is None else np.asarray(groups)
+        fold = group_folds(groups, self.folds)
+        oof = np.zeros(len(y))
+        for f in range(self.folds):
+            test = fold == f
+            oof[test] = self._proba(_fit_logistic(x[~test], y[~test], self.l2), x[test])
+        self.threshold_ = self.choose_threshold(oof, y)
+        self.fit_ = _fit_logistic(x, y, self.l2)
+        return self
+
+    def choose_threshold(self, p: np.ndarray, y: np.ndarray) -> float:
+        """The threshold on P(error) that flags the most scans with an error while flagging at most
+        :attr:`false_alarms` of the others (ties: the fewest false alarms)."""
+        clean = np.sort(p[~y])[::-1]
+        n_fa = int(np.floor(self.false_alarms * len(clean)))
+        # flag p > threshold: the (n_fa + 1)-th highest clean probability may not be flagged
+        return float(clean[n_fa]) if n_fa < len(clean) else 0.0
+
+    @staticmethod
+    def _proba(fit: _Fit, x: np.ndarray) -> np.ndarray:
+        s = ((np.asarray(x, dtype=np.float64) - fit.mean) / fit.scale) @ fit.coef + fit.intercept
+        return 1.0 / (1.0 + np.exp(-s))
+
+    def predict_proba(self, x: np.ndarray) -> np.ndarray:
+        """(N,) probability that a scan holds a numbering error."""
+        if self.fit_ is None:
+            raise RuntimeError("ReviewModel is not fitted")
+        return self._proba(self.fit_, np.atleast_2d(x))
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """(N,) review flags: P(error) above :attr:`threshold_`."""
+        return self.predict_proba(x) > self.threshold_
+
+    def save(self, path: str | Path) -> Path:
+        """Write parameters, coefficients (per signal name) and threshold as JSON."""
+        f = self.fit_
+        if f is None:
+            raise RuntimeError("ReviewModel is not fitted")
+        doc = {"params": {"l2": self.l2, "false_alarms": self.false_alarms, "folds": self.folds},
+               "signals": list(SIGNALS), "mean": f.mean.tolist(), "scale": f.scale.tolist(),
+               "coef": f.coef.tolist(), "intercept": f.intercept, "threshold": self.threshold_}
+        write_text_atomic(path, json.dumps(doc, indent=1))
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ReviewModel":
+        doc = json.loads(Path(path).read_text())
+        if tuple(doc["signals"]) != SIGNALS:
+            raise ValueError(f"{path}: review model of other signals ({doc['signals']})")
+        m = cls(**doc["params"])
+        m.fit_ = _Fit(*(np.asarray(doc[k], dtype=np.float64) for k in ("mean", "scale", "coef")), float(doc["intercept"]))
+        m.threshold_ = float(doc["threshold"])
+        return m
+
+
+def load_review_model(model: str | Path | None = None) -> ReviewModel:
+    """The review model of a model directory (:data:`REVIEW_FILE`) or of a bundled model by name,
+    else the bundled default's."""
+    f = model_file(model, REVIEW_FILE) or default_model_dir() / REVIEW_FILE
+    with reading(f):
+        return ReviewModel.load(f)
