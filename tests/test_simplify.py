@@ -8,7 +8,7 @@ import pytest
 from toothseg.mesh import Mesh
 from toothseg.regions import BOUNDARY, GINGIVA, rough_regions
 from toothseg.simplify import (
-    DEFAULT_TARGET_FACES, Simplifier, backproject, quality_from_weights, simplify, subdivide, upsample,
+    DEFAULT_TARGET_FACES, Simplifier, backproject, qem_decimate, quality_from_weights, simplify, subdivide, upsample,
 )
 from toothseg.synth import make_arch
 
@@ -145,3 +145,45 @@ def test_subdivide_carries_labels_to_the_children():
     assert np.array_equal(once.faces, f) and np.array_equal(once_labels, a.labels[parent])
     assert np.array_equal(backproject(fine, a.mesh, labels), a.labels)
     assert subdivide(a.mesh, 0, a.labels)[0] is a.mesh
+
+
+def test_pre_decimation_only_above_threshold(arch):
+    a, _ = arch  # 60k faces
+    assert Simplifier(pre_decimate=4.0).pre_decimated(a.mesh) is a.mesh  # 60k ≤ 4 × 16k: untouched
+    assert Simplifier(target_faces=8000, pre_decimate=None).pre_decimated(a.mesh) is a.mesh  # off
+    small = Simplifier(target_faces=8000, pre_decimate=4.0).pre_decimated(a.mesh)
+    assert abs(small.n_faces - 32000) <= 8
+    with pytest.raises(ValueError):
+        Simplifier(pre_decimate=1.0)
+
+
+def test_pre_decimation_keeps_a_clean_surface_and_its_border(arch):
+    a, _ = arch
+    m = a.mesh
+    s = qem_decimate(m, 20000)
+    assert abs(s.n_faces - 20000) <= 8
+    assert abs(s.area / m.area - 1) < 0.01
+    assert s.face_areas.min() > 0
+    assert np.unique(s.faces).size == s.n_vertices  # no unreferenced vertices
+    edges = np.sort(s.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, count = np.unique(edges, axis=0, return_counts=True)
+    assert count.max() <= 2  # edge-manifold
+    # the open border is kept in place: the same border vertices, at the same positions
+    border = lambda mesh: np.unique(np.round(mesh.vertices[np.unique(mesh.border_edges)], 9), axis=0)  # noqa: E731
+    np.testing.assert_array_equal(border(s), border(m))
+    near = backproject(m, s, np.arange(m.n_faces))
+    agree = np.einsum("ij,ij->i", s.face_normals, m.face_normals[near]) > 0
+    assert s.face_areas[agree].sum() / s.area > 0.99  # no folds
+
+
+@pytest.mark.slow
+def test_pre_decimated_scan_keeps_its_accuracy():
+    """A 60k-face arch with pre-decimation forced on (2 × 16k: the regions and the weighted pass on
+    32k faces): area accuracy 0.99625 against 0.99601 with it off when this floor was set."""
+    from toothseg.pipeline import Segmenter
+
+    a = make_arch("lower", n_faces=60000, seed=7)
+    seg = Segmenter(pre_decimate=2.0).segment(a.mesh, jaw="lower")
+    assert seg.labels.shape == (a.mesh.n_faces,)
+    assert seg.teeth == sorted(set(np.unique(a.labels)) - {0})
+    assert np.average(seg.labels == a.labels, weights=a.mesh.face_areas) >= 0.994  # off's 0.996 − 0.2 point

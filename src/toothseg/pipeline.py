@@ -26,7 +26,7 @@ from .numbering import ArchModel, load_arch_model, number_teeth
 from .orient import Frame, JawDetector, canonical_frame, resolve_jaw
 from .refine import refine_full_resolution
 from .regions import rough_regions
-from .simplify import Simplifier, backproject, upsample
+from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, backproject, upsample
 from .teeth import fdi_probabilities
 from .validate import check_scan
 
@@ -93,6 +93,9 @@ class Segmenter:
     crowns : the crown network (:class:`toothseg.crowns.CrownClassifier`), a model directory
         holding one, None: the one stored with ``model`` (else the bundled default's), or False: none
         (the numbering from the face types alone).
+    pre_decimate : scans above this many × ``target_faces`` are first brought down to that many by
+        a plain quadric collapse (:meth:`toothseg.simplify.Simplifier.pre_decimated`; large scans
+        only, not exact); None: off.
     """
 
     def __init__(
@@ -106,6 +109,7 @@ class Segmenter:
         min_tooth_prob: float = 0.02,
         arch: ArchModel | str | Path | None = None,
         crowns: CrownClassifier | str | Path | bool | None = None,
+        pre_decimate: float | None = DEFAULT_PRE_DECIMATE,
     ) -> None:
         self.model = model
         self.target_faces = target_faces
@@ -116,6 +120,7 @@ class Segmenter:
         self.min_tooth_prob = min_tooth_prob
         self.arch = arch
         self.crowns = crowns
+        self.pre_decimate = pre_decimate
 
     def _bundle(self) -> NetBundle:
         if not isinstance(self.model, NetBundle):
@@ -222,8 +227,9 @@ class Segmenter:
         """Simplify (Section 4.1), features (4.2), networks (4.3) on a canonical-frame mesh: the
         networks' mesh and its teeth/gingiva (F, 2) and tooth-type (F, 8) probabilities."""
         step("simplify")
-        simplifier = Simplifier(mode=self.simplify_mode, target_faces=self.target_faces)
+        simplifier = Simplifier(mode=self.simplify_mode, target_faces=self.target_faces, pre_decimate=self.pre_decimate)
         work = upsample(full, simplifier.target(full.n_faces) // 2)  # a coarse scan: up to the working resolution
+        work = simplifier.pre_decimated(work)  # a large scan: down to a few × the target (the regions on that)
         small = work
         if work.n_faces > simplifier.target(work.n_faces):
             codes = rough_regions(work).codes if self.simplify_mode == "boundary" else None

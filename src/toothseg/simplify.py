@@ -13,7 +13,17 @@ collapse (the Table 4 ablation).
 
 The target is a face count: ``target_faces`` (default :data:`DEFAULT_TARGET_FACES`, the
 resolution of the scans the bundled model is trained on) or ``ratio`` × the input's faces. A mesh
-already at or below the target is returned unchanged. A much coarser scan is first brought up to
+already at or below the target is returned unchanged.
+
+Large scans (issue [speed]): the region cut and the weighted collapse cost time in proportion to the
+input's faces (on a 213k-face arch 1.9 s and 13.4 s, of which nearly all is pymeshlab). A mesh with
+more than ``pre_decimate`` × the target's faces is therefore first brought down to that many by
+:meth:`Simplifier.pre_decimated`, a plain quadric collapse (fast-simplification, its open border kept;
+0.6 s at 213k), and the caller computes the regions and runs the boundary-aware pass on that. The
+plain collapse removes faces where the surface is flattest, which is mostly gingiva and crown faces
+away from the margin; at 4 × the band is still far finer than the 16k target needs (accuracy on
+synthetic 213k and 400k arches in docs/RESULTS.md, "Large scans: QEM pre-decimation"). Scans at or
+below the threshold (all the shared real scans) are not touched. A much coarser scan is first brought up to
 the working resolution by :func:`upsample` (midpoint subdivision): the networks' features and the
 label optimisation's λ (Eq. 8, whose smoothness term grows against the data term as faces get
 coarser) are tuned at that resolution, and on a 5k-face arch the teeth/gingiva cut otherwise
@@ -32,12 +42,16 @@ from scipy.spatial import cKDTree
 from .mesh import Mesh
 
 __all__ = [
-    "DEFAULT_TARGET_FACES", "REGION_WEIGHTS", "Simplifier", "simplify", "subdivide", "upsample", "backproject", "quality_from_weights",
+    "DEFAULT_TARGET_FACES", "DEFAULT_PRE_DECIMATE", "REGION_WEIGHTS", "Simplifier", "simplify", "qem_decimate", "subdivide", "upsample", "backproject", "quality_from_weights",
 ]
 
 DEFAULT_TARGET_FACES = 16_000
 """Faces after simplification: the shared training scans have 10k–16k faces (Fig. 10's
 accuracy-vs-ratio experiment is where a better default would come from)."""
+
+DEFAULT_PRE_DECIMATE = 4.0
+"""Meshes above this many × the target's faces are pre-decimated to it (chosen by measurement:
+docs/RESULTS.md, "Large scans: QEM pre-decimation")."""
 
 REGION_WEIGHTS = (1.0, 20.0, 500.0)
 """Collapse-cost weights of gingiva, teeth and boundary band (Section 4.1)."""
@@ -63,6 +77,9 @@ class Simplifier:
     ratio : alternatively, the share of the input's faces to keep (the paper's 0.2).
     weights : collapse-cost weights of region codes 0, 1, 2 (capped at 100, see module docstring).
     preserve_border : keep the scan's open border in place.
+    pre_decimate : a mesh with more than this many × the target's faces is brought down to that
+        many by a plain quadric collapse before the regions and the weighted pass
+        (:meth:`pre_decimated`: much faster on large scans, not exact); ``None`` turns it off.
     """
 
     def __init__(
@@ -72,6 +89,7 @@ class Simplifier:
         ratio: float | None = None,
         weights: tuple[float, float, float] = REGION_WEIGHTS,
         preserve_border: bool = True,
+        pre_decimate: float | None = DEFAULT_PRE_DECIMATE,
     ) -> None:
         if mode not in ("boundary", "uniform"):
             raise ValueError(f"mode must be 'boundary' or 'uniform', not {mode!r}")
@@ -79,17 +97,28 @@ class Simplifier:
             raise ValueError("give target_faces or ratio, not both")
         if ratio is not None and not 0.0 < ratio <= 1.0:
             raise ValueError("ratio must be in (0, 1]")
+        if pre_decimate is not None and not pre_decimate > 1.0:
+            raise ValueError("pre_decimate must be above 1 (or None)")
         self.mode = mode
         self.target_faces = target_faces
         self.ratio = ratio
         self.weights = weights
         self.preserve_border = preserve_border
+        self.pre_decimate = pre_decimate
 
     def target(self, n_faces: int) -> int:
         """The face count a mesh of ``n_faces`` faces is simplified to."""
         if self.ratio is not None:
             return max(4, int(round(self.ratio * n_faces)))
         return int(self.target_faces if self.target_faces is not None else DEFAULT_TARGET_FACES)
+
+    def pre_decimated(self, mesh: Mesh) -> Mesh:
+        """``mesh`` brought down to ``pre_decimate`` × its target's faces by :func:`qem_decimate`
+        when it has more than that; otherwise (or with ``pre_decimate`` None) ``mesh`` itself."""
+        if self.pre_decimate is None:
+            return mesh
+        n = int(round(self.pre_decimate * self.target(mesh.n_faces)))
+        return qem_decimate(mesh, n, self.preserve_border) if mesh.n_faces > n else mesh
 
     def vertex_weights(self, mesh: Mesh, codes: np.ndarray) -> np.ndarray:
         """(V,) collapse weight of each vertex: the largest of its faces' region weights."""
@@ -128,6 +157,17 @@ class Simplifier:
         )
         out = ms.current_mesh()
         return Mesh(out.vertex_matrix(), out.face_matrix())
+
+
+def qem_decimate(mesh: Mesh, n_faces: int, preserve_border: bool = True) -> Mesh:
+    """``mesh`` decimated to about ``n_faces`` faces by plain (unweighted) quadric edge collapse
+    (fast-simplification's, deterministic), its open border kept in place with ``preserve_border``;
+    unreferenced vertices are dropped."""
+    import fast_simplification
+
+    v, f = fast_simplification.simplify(np.array(mesh.vertices, dtype=np.float64), np.array(mesh.faces, dtype=np.int64),
+                                        target_count=int(n_faces), preserve_border=preserve_border)
+    return Mesh(v, f)
 
 
 def subdivide(mesh: Mesh, times: int = 1, face_values: np.ndarray | None = None) -> tuple[Mesh, np.ndarray | None]:
