@@ -13,21 +13,21 @@ collapse (the Table 4 ablation).
 
 The target is a face count: ``target_faces`` (default :data:`DEFAULT_TARGET_FACES`, the
 resolution of the scans the bundled model is trained on) or ``ratio`` × the input's faces. A mesh
-already at or below the target is returned unchanged.
-
-Large scans (issue [speed]): the region cut and the weighted collapse cost time in proportion to the
-input's faces (on a 213k-face arch 1.9 s and 13.4 s, of which nearly all is pymeshlab). A mesh with
-more than ``pre_decimate`` × the target's faces is therefore first brought down to that many by
-:meth:`Simplifier.pre_decimated`, a plain quadric collapse (fast-simplification, its open border kept;
-0.6 s at 213k), and the caller computes the regions and runs the boundary-aware pass on that. The
-plain collapse removes faces where the surface is flattest, which is mostly gingiva and crown faces
-away from the margin; at 4 × the band is still far finer than the 16k target needs (accuracy on
-synthetic 213k and 400k arches in docs/RESULTS.md, "Large scans: QEM pre-decimation"). Scans at or
-below the threshold (all the shared real scans) are not touched. A much coarser scan is first brought up to
+already at or below the target is returned unchanged. A much coarser scan is first brought up to
 the working resolution by :func:`upsample` (midpoint subdivision): the networks' features and the
 label optimisation's λ (Eq. 8, whose smoothness term grows against the data term as faces get
 coarser) are tuned at that resolution, and on a 5k-face arch the teeth/gingiva cut otherwise
 removes every tooth.
+
+Large scans (issue [speed]): the region cut and the weighted collapse cost time in proportion to the
+input's faces (on a 213k-face arch 1.9 s for the regions, 13.4 s for pymeshlab's collapse). A mesh with
+more than ``pre_decimate`` × the target's faces is therefore first brought down to that many by
+:meth:`Simplifier.pre_decimated`, a plain quadric collapse (fast-simplification, its open border kept;
+0.6 s at 213k), and the caller computes the regions and runs the boundary-aware pass on that
+(:meth:`toothseg.pipeline.Segmenter._networks`). Not exact: the weighted pass then starts from a
+mesh the plain collapse has already thinned where the surface is flattest; at 4 × the labels' area
+accuracy on exactly labelled synthetic 213k and 400k arches is unchanged (docs/RESULTS.md, "Large
+scans: QEM pre-decimation"). Scans at or below the threshold (every shared real scan) are untouched.
 
 Back-projection (4.5) gives every face of one mesh the values of its nearest faces on another,
 by face centroids (scipy cKDTree): labels by (distance-weighted) vote, probabilities by a
@@ -42,7 +42,8 @@ from scipy.spatial import cKDTree
 from .mesh import Mesh
 
 __all__ = [
-    "DEFAULT_TARGET_FACES", "DEFAULT_PRE_DECIMATE", "REGION_WEIGHTS", "Simplifier", "simplify", "qem_decimate", "subdivide", "upsample", "backproject", "quality_from_weights",
+    "DEFAULT_TARGET_FACES", "DEFAULT_PRE_DECIMATE", "REGION_WEIGHTS", "Simplifier", "simplify", "qem_decimate",
+    "subdivide", "upsample", "backproject", "quality_from_weights",
 ]
 
 DEFAULT_TARGET_FACES = 16_000
@@ -165,7 +166,9 @@ def qem_decimate(mesh: Mesh, n_faces: int, preserve_border: bool = True) -> Mesh
     unreferenced vertices are dropped."""
     import fast_simplification
 
-    v, f = fast_simplification.simplify(np.array(mesh.vertices, dtype=np.float64), np.array(mesh.faces, dtype=np.int64),
+    # the bindings take writeable arrays only (a Mesh's are read-only): copies
+    v, f = fast_simplification.simplify(np.array(mesh.vertices, dtype=np.float64),
+                                        np.array(mesh.faces, dtype=np.int64),
                                         target_count=int(n_faces), preserve_border=preserve_border)
     return Mesh(v, f)
 
