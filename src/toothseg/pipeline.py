@@ -1,7 +1,8 @@
 """The whole trip of one scan (paper Fig. 1), wired once.
 
-``io.read → orient → regions → simplify → features → nets → graphcut (teeth/gingiva, then
-types) → teeth (instances, sticky split, FDI numbering) → simplify.backproject → refine``.
+``io.read → (a large scan: pre-decimation) → orient → regions → simplify → features → nets →
+graphcut (teeth/gingiva, then types) → teeth (instances, sticky split, FDI numbering) →
+simplify.backproject → refine``.
 :class:`Segmenter` holds the parameters; :meth:`Segmenter.segment` returns a
 :class:`Segmentation` whose labels are on the input's own faces, in the input's order.
 """
@@ -95,7 +96,7 @@ class Segmenter:
         (the numbering from the face types alone).
     pre_decimate : scans above this many × ``target_faces`` are first brought down to that many by
         a plain quadric collapse (:meth:`toothseg.simplify.Simplifier.pre_decimated`; large scans
-        only, not exact); None: off.
+        only, not exact), which the orientation and the simplification then start from; None: off.
     """
 
     def __init__(
@@ -167,18 +168,25 @@ class Segmenter:
                 progress(name)
 
         step("orient")
-        frame = canonical_frame(mesh)
-        full = frame.apply(mesh)
+        coarse = self._simplifier().pre_decimated(mesh)  # a large scan: oriented and simplified from fewer faces
+        frame = canonical_frame(coarse)
+
+        def in_frame(f: Frame) -> tuple[Mesh, Mesh]:
+            """The scan and the mesh to simplify (the same one unless pre-decimated), in frame ``f``."""
+            moved = f.apply(mesh)
+            return moved, moved if coarse is mesh else f.apply(coarse)
+
+        full, work = in_frame(frame)
         given = resolve_jaw(full, jaw) if jaw not in ("auto", None) else None
         p_upper = _upper_prior(full, given)
 
-        small, p_teeth, p_type = self._networks(full, step)
+        small, p_teeth, p_type = self._networks(work, step)
         notes: tuple[str, ...] = ()
         lift = crown_lift(small, p_teeth[:, 1])
         if lift < MIN_CROWN_LIFT:  # the frame's occlusal direction may be reversed: try the other way up
             turned = Frame(_TURN @ frame.matrix, frame.mode)
-            t_full = turned.apply(mesh)
-            t_small, t_teeth, t_type = self._networks(t_full, step)
+            t_full, t_work = in_frame(turned)
+            t_small, t_teeth, t_type = self._networks(t_work, step)
             t_lift = crown_lift(t_small, t_teeth[:, 1])
             if t_lift > lift:
                 notes = (f"occlusal direction reversed by the orientation and turned over (the teeth sit "
@@ -223,13 +231,17 @@ class Segmenter:
                             needs_review=num.needs_review or unresolved > 0,
                             tooth_confidence=num.per_fdi())
 
-    def _networks(self, full: Mesh, step: Callable[[str], None]) -> tuple[Mesh, np.ndarray, np.ndarray]:
-        """Simplify (Section 4.1), features (4.2), networks (4.3) on a canonical-frame mesh: the
+    def _simplifier(self) -> Simplifier:
+        """The :class:`~toothseg.simplify.Simplifier` of these parameters."""
+        return Simplifier(mode=self.simplify_mode, target_faces=self.target_faces, pre_decimate=self.pre_decimate)
+
+    def _networks(self, mesh: Mesh, step: Callable[[str], None]) -> tuple[Mesh, np.ndarray, np.ndarray]:
+        """Simplify (Section 4.1), features (4.2), networks (4.3) on a canonical-frame mesh (the
+        scan, or a large scan's :meth:`~toothseg.simplify.Simplifier.pre_decimated` mesh): the
         networks' mesh and its teeth/gingiva (F, 2) and tooth-type (F, 8) probabilities."""
         step("simplify")
-        simplifier = Simplifier(mode=self.simplify_mode, target_faces=self.target_faces, pre_decimate=self.pre_decimate)
-        work = upsample(full, simplifier.target(full.n_faces) // 2)  # a coarse scan: up to the working resolution
-        work = simplifier.pre_decimated(work)  # a large scan: down to a few × the target (the regions on that)
+        simplifier = self._simplifier()
+        work = upsample(mesh, simplifier.target(mesh.n_faces) // 2)  # a coarse scan: up to the working resolution
         small = work
         if work.n_faces > simplifier.target(work.n_faces):
             codes = rough_regions(work).codes if self.simplify_mode == "boundary" else None

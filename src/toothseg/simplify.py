@@ -24,7 +24,7 @@ input's faces (on a 213k-face arch 1.9 s for the regions, 13.4 s for pymeshlab's
 more than ``pre_decimate`` × the target's faces is therefore first brought down to that many by
 :meth:`Simplifier.pre_decimated`, a plain quadric collapse (fast-simplification, its open border kept;
 0.6 s at 213k), and the caller computes the regions and runs the boundary-aware pass on that
-(:meth:`toothseg.pipeline.Segmenter._networks`). Not exact: the weighted pass then starts from a
+(:class:`toothseg.pipeline.Segmenter`, which orients the scan on it too). Not exact: the weighted pass then starts from a
 mesh the plain collapse has already thinned where the surface is flattest; at 4 × the labels' area
 accuracy on exactly labelled synthetic 213k and 400k arches is unchanged (docs/RESULTS.md, "Large
 scans: QEM pre-decimation"). Scans at or below the threshold (every shared real scan) are untouched.
