@@ -19,15 +19,16 @@ label optimisation's λ (Eq. 8, whose smoothness term grows against the data ter
 coarser) are tuned at that resolution, and on a 5k-face arch the teeth/gingiva cut otherwise
 removes every tooth.
 
-Large scans (issue [speed]): the region cut and the weighted collapse cost time in proportion to the
-input's faces (on a 213k-face arch 1.9 s for the regions, 13.4 s for pymeshlab's collapse). A mesh with
-more than ``pre_decimate`` × the target's faces is therefore first brought down to that many by
-:meth:`Simplifier.pre_decimated`, a plain quadric collapse (fast-simplification, its open border kept;
-0.6 s at 213k), and the caller computes the regions and runs the boundary-aware pass on that
-(:class:`toothseg.pipeline.Segmenter`, which orients the scan on it too). Not exact: the weighted pass then starts from a
-mesh the plain collapse has already thinned where the surface is flattest; at 4 × the labels' area
-accuracy on exactly labelled synthetic 213k and 400k arches is unchanged (docs/RESULTS.md, "Large
-scans: QEM pre-decimation"). Scans at or below the threshold (every shared real scan) are untouched.
+Large scans (issue [speed]): the region cut and the weighted collapse cost time in proportion to
+the input's faces (on a 213k-face arch 1.9 s for the regions, 13.4 s for pymeshlab's collapse). A
+mesh with more than ``pre_decimate`` × the target's faces is therefore first brought down to that
+many by :meth:`Simplifier.pre_decimated`, a plain quadric collapse (fast-simplification, its open
+border kept; 0.6 s at 213k), and the caller computes the regions and runs the boundary-aware pass on
+that (:class:`toothseg.pipeline.Segmenter`, which also orients the scan on it). Not exact: the
+weighted pass then starts from a mesh the plain collapse has already thinned where the surface is
+flattest; at 4 × the labels' area accuracy on exactly labelled synthetic 213k and 400k arches is
+unchanged (docs/RESULTS.md, "Large scans: QEM pre-decimation"). Scans at or below the threshold
+(every shared real scan) are untouched.
 
 Back-projection (4.5) gives every face of one mesh the values of its nearest faces on another,
 by face centroids (scipy cKDTree): labels by (distance-weighted) vote, probabilities by a
