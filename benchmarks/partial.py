@@ -12,13 +12,15 @@ of them (face centroids, nearest tooth face), as a clinic's partial scan for a c
 Every crop is moved by a random rigid motion (seeded) before it is segmented; crops with fewer
 than 2 teeth or under 1000 faces are skipped. Refused crops are counted and listed.
 
-    nice .venv/bin/python benchmarks/partial.py [--splits val test] [--limit N] [--margin 3] [--no-crowns]
+    nice .venv/bin/python benchmarks/partial.py [--splits val test] [--limit N] [--margin 3] [--no-crowns] [--dump PKL]
 """
 
 from __future__ import annotations
 
 import argparse
+import pickle
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 from rich.progress import track
@@ -63,6 +65,8 @@ def main() -> None:
     ap.add_argument("--margin", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-crowns", action="store_true", help="number without the crown network (issue [crowns])")
+    ap.add_argument("--dump", type=Path, default=None,
+                    help="every crop's result (identification, flag, the review model's signals) as a pickle")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     seg = Segmenter(crowns=False if args.no_crowns else None)
@@ -87,17 +91,21 @@ def main() -> None:
             continue
         gt = [t for t in tooth_overlaps(mesh, res.labels, labels).values() if t["in_gt"]]
         rows[kind].append({"k": sum(bool(t["identified"]) for t in gt), "n": len(gt), "jaw_ok": res.jaw == item.jaw,
-                           "flag": res.needs_review})
+                           "flag": res.needs_review, "signals": res.doubt_signals,
+                           "error": sum(bool(t["identified"]) for t in gt) < len(gt)})
+    if args.dump is not None:
+        args.dump.write_bytes(pickle.dumps({"rows": dict(rows), "refused": dict(refused)}))
     print(f"| crop | crops | refused | FDI identification, pooled | jaw right | flagged for review | "
-          f"flagged of the crops with an error |  (margin {args.margin} mm)")
-    print("|---|---|---|---|---|---|---|")
+          f"flagged of the crops with an error | of the others |  (margin {args.margin} mm)")
+    print("|---|---|---|---|---|---|---|---|")
     for kind in KINDS:
         rr = rows[kind]
         k, n = sum(r["k"] for r in rr), sum(r["n"] for r in rr)
         err = [r for r in rr if r["k"] < r["n"]]
         print(f"| {kind} | {len(rr) + len(refused[kind])} | {len(refused[kind])} | {k}/{n} = {k / max(n, 1):.4f} | "
               f"{sum(r['jaw_ok'] for r in rr)}/{len(rr)} | {sum(r['flag'] for r in rr)}/{len(rr)} | "
-              f"{sum(r['flag'] for r in err)}/{len(err)} |")
+              f"{sum(r['flag'] for r in err)}/{len(err)} | {sum(r['flag'] for r in rr if r['k'] == r['n'])}/"
+              f"{len(rr) - len(err)} |")
     for kind, lines in refused.items():
         for line in lines:
             print("refused:", line)

@@ -47,7 +47,8 @@ class Segmentation:
     posterior of its number), ``scan_confidence`` (the probability of the whole numbering, jaw
     included); from :class:`toothseg.doubt.ReviewModel`: ``doubt``, the probability that some tooth
     is misnumbered, and ``needs_review`` (that doubt over the review model's threshold, or a region
-    shaped like a crown that the crown network could not resolve: :func:`toothseg.crowns.recover_crowns`).
+    shaped like a crown that the crown network could not resolve: :func:`toothseg.crowns.recover_crowns`),
+    and the ``doubt_signals`` it read (:func:`toothseg.doubt.scan_signals`).
     """
 
     labels: np.ndarray
@@ -63,6 +64,7 @@ class Segmentation:
     scan_confidence: float = 1.0
     doubt: float = 0.0
     needs_review: bool = False
+    doubt_signals: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def teeth(self) -> list[int]:
@@ -223,7 +225,8 @@ class Segmenter:
         step("numbering")
         num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given, crowns=crowns)
         jaw_, fdi_small = num.jaw, num.labels
-        doubt = float(self._review().predict_proba(scan_signals(num))[0])
+        signals = scan_signals(num)
+        doubt = float(self._review().predict_proba(signals)[0])
         classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
         side = small.face_centroids[:, 0] * left_sign(jaw_) > 0
         cnn = fdi_from(jaw_, side, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
@@ -244,6 +247,7 @@ class Segmenter:
         return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings, notes,
                             jaw_probability=num.p_jaw, scan_confidence=num.confidence, doubt=doubt,
                             needs_review=doubt > self._review().threshold_ or unresolved > 0,
+                            doubt_signals=signals,
                             tooth_confidence=num.per_fdi())
 
     def _simplifier(self) -> Simplifier:
