@@ -40,6 +40,7 @@ from rich.progress import track
 from toothseg.crowns import CROWN_FDI, CrownClassifier, crown_class, crown_pools, load_crown_model, plain_cloud
 from toothseg.doubt import SIGNALS, ReviewModel, group_folds, scan_signals
 from toothseg.fdi import tooth_type
+from toothseg import numbering
 from toothseg.mesh import Mesh
 from toothseg.metrics import tooth_overlaps
 from toothseg.numbering import ArchModel, load_arch_model
@@ -347,6 +348,9 @@ def main() -> None:
     ap.add_argument("--crown-weight", type=float, default=None, help="set the chain model's crown weight")
     ap.add_argument("--temperature", type=float, default=None, help="set the chain model's temperature")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--partial-turns", type=int, default=None,
+                    help="set toothseg.numbering._PARTIAL_TURNS (in-plane turns of a partial chain's frame)")
+    ap.add_argument("--partial-prior", type=float, default=None, help="set toothseg.numbering._PARTIAL_PRIOR")
     ap.add_argument("--review", action="store_true",
                     help="per-tooth calibration (temperature) and the review model, cross-fitted over the patients "
                          "of the val + test scans and their simulated extraction and partial cases")
@@ -357,6 +361,8 @@ def main() -> None:
     ap.add_argument("--dump", type=Path, default=None, help="with --review: every case's scores (pickle)")
     ap.add_argument("--from-dump", type=Path, default=None, help="--review on the scores of an earlier --dump")
     args = ap.parse_args()
+    numbering._PARTIAL_TURNS = numbering._PARTIAL_TURNS if args.partial_turns is None else args.partial_turns
+    numbering._PARTIAL_PRIOR = numbering._PARTIAL_PRIOR if args.partial_prior is None else args.partial_prior
     if args.from_dump is not None:
         review(pickle.loads(args.from_dump.read_bytes()), args.folds, args.save_review, args.plot)
         return

@@ -225,8 +225,8 @@ class Segmenter:
         step("numbering")
         num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given, crowns=crowns)
         jaw_, fdi_small = num.jaw, num.labels
-        signals = scan_signals(num)
-        doubt = float(self._review().predict_proba(signals)[0])
+        signals, review = scan_signals(num), self._review()
+        doubt = float(review.predict_proba(signals)[0])
         classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
         side = small.face_centroids[:, 0] * left_sign(jaw_) > 0
         cnn = fdi_from(jaw_, side, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
@@ -246,7 +246,7 @@ class Segmenter:
         timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
         return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings, notes,
                             jaw_probability=num.p_jaw, scan_confidence=num.confidence, doubt=doubt,
-                            needs_review=doubt > self._review().threshold_ or unresolved > 0,
+                            needs_review=doubt > review.threshold_ or unresolved > 0,
                             doubt_signals=signals,
                             tooth_confidence=num.per_fdi())
 
