@@ -137,3 +137,26 @@ def test_reversed_occlusal_direction_is_turned_over(monkeypatch):
     assert turned.jaw == "lower" and face_accuracy(a.mesh, turned.labels, a.labels) > 0.97
     assert np.mean(turned.labels == right.labels) > 0.99
     assert pipeline.crown_lift(turned.frame.apply(a.mesh), turned.labels > 0) > pipeline.MIN_CROWN_LIFT
+
+
+def test_a_model_directory_gives_every_file(tmp_path: Path, arch) -> None:
+    """``Segmenter(model=DIR)`` reads DIR's networks, chain model, crown network and review model,
+    also after the networks are loaded (and from a NetBundle loaded from DIR)."""
+    import json
+    import shutil
+
+    from toothseg.nets import load_model
+    from toothseg.nets.predict import default_model_dir
+
+    d = shutil.copytree(default_model_dir(), tmp_path / "m")
+    for name, edit in (("arch.json", lambda j: j["params"].update(crown_weight=5.0)),
+                       ("review.json", lambda j: j.update(threshold=-1.0)),
+                       ("crowns.json", lambda j: j["params"].update(n_points=256))):
+        j = json.loads((d / name).read_text())
+        edit(j)
+        (d / name).write_text(json.dumps(j))
+    for model in (d, load_model(d, inference=True)):
+        seg = Segmenter(model=model)
+        out = seg.segment(arch.mesh)
+        assert seg.arch.crown_weight == 5.0 and seg.review.threshold_ == -1.0 and seg.crowns.n_points == 256
+        assert out.needs_review  # every doubt is over a threshold of -1

@@ -87,7 +87,9 @@ class Segmenter:
 
     Parameters
     ----------
-    model : a :class:`toothseg.nets.NetBundle`, a model directory, or None for the bundled model.
+    model : a :class:`toothseg.nets.NetBundle`, a model directory, or None for the bundled model; the
+        chain model, crown network and review model are read from the same directory (a file it lacks:
+        the bundled default's).
     target_faces : faces of the simplified mesh the networks see (None: the simplifier's default,
         the resolution the bundled model was trained at); scans at or below it are not simplified.
     simplify_mode : ``"boundary"`` (Section 4.1) or ``"uniform"``.
@@ -122,6 +124,9 @@ class Segmenter:
         pre_decimate: float | None = DEFAULT_PRE_DECIMATE,
     ) -> None:
         self.model = model
+        #: where every file of the model is read from (networks, arch, crowns, review): the directory
+        #: or bundled name the user gave, or the one a given NetBundle came from; None: the bundled default
+        self.model_dir = model.directory if isinstance(model, NetBundle) else model
         self.target_faces = target_faces
         self.simplify_mode = simplify_mode
         self.lam_teeth = lam_teeth
@@ -140,22 +145,20 @@ class Segmenter:
 
     def _arch(self) -> ArchModel:
         if not isinstance(self.arch, ArchModel):
-            where = self.arch if self.arch is not None else self.model
-            self.arch = load_arch_model(where if not isinstance(where, NetBundle) else None)
+            self.arch = load_arch_model(self.arch if self.arch is not None else self.model_dir)
         return self.arch
 
     def _review(self) -> ReviewModel:
         if not isinstance(self.review, ReviewModel):
-            where = self.review if self.review is not None else self.model
-            self.review = load_review_model(where if not isinstance(where, NetBundle) else None)
+            self.review = load_review_model(self.review if self.review is not None else self.model_dir)
         return self.review
 
     def _crowns(self) -> CrownClassifier | None:
         if self.crowns is False:
             return None
         if not isinstance(self.crowns, CrownClassifier):
-            where = self.crowns if self.crowns not in (None, True) else self.model
-            self.crowns = load_crown_model(where if not isinstance(where, NetBundle) else None, inference=True) or False
+            where = self.crowns if self.crowns not in (None, True) else self.model_dir
+            self.crowns = load_crown_model(where, inference=True) or False
         return self.crowns or None
 
     def segment(

@@ -31,12 +31,14 @@ __all__ = ["BUNDLED", "NetBundle", "default_model_dir", "save_model", "load_mode
 class NetBundle:
     """Networks of one variant (task name → network, see :mod:`.tasks`: torch modules, or
     :class:`~toothseg.nets.inference.NumpyMLP` when loaded for inference), the feature
-    normaliser they were trained with, and the metadata of ``meta.json``."""
+    normaliser they were trained with, the metadata of ``meta.json`` and the ``directory`` it was
+    loaded from or saved to (None: built in memory), where its other files (arch, crowns, review) lie."""
 
     variant: str
     nets: dict[str, nn.Module | NumpyMLP]
     normalizer: FeatureNormalizer
     meta: dict = field(default_factory=dict)
+    directory: Path | None = None
 
     def probabilities(self, feats: np.ndarray, normalized: bool = False) -> dict[str, np.ndarray]:
         """Softmax output of every network for features (F, 600) → task → (F, n_classes)."""
@@ -94,7 +96,7 @@ def save_model(bundle: NetBundle, directory: str | Path) -> Path:
     bundle.normalizer.save(d / "normalizer.npz")
     meta = dict(bundle.meta) | {"variant": bundle.variant, "feature_version": FEATURE_VERSION, "tasks": tasks}
     (d / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-    bundle.meta = meta
+    bundle.meta, bundle.directory = meta, d
     return d
 
 
@@ -144,7 +146,7 @@ def load_model(path: str | Path | None = None, inference: bool = False) -> NetBu
         nets[task] = net.eval()
     with reading(d / "normalizer.npz"):
         normalizer = FeatureNormalizer.load(d / "normalizer.npz")
-    return NetBundle(variant, nets, normalizer, meta)
+    return NetBundle(variant, nets, normalizer, meta, d)
 
 
 def teeth_type_probabilities(probs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
