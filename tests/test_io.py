@@ -134,7 +134,8 @@ def test_label_conversion_rules() -> None:
 def test_tooth_meshes(tmp_path: Path) -> None:
     mesh, labels = _mesh_with_unreferenced()
     paths = write_tooth_meshes(tmp_path, "scan", mesh, labels)
-    assert sorted(p.name for p in paths) == ["scan_11.stl", "scan_21.stl"]
+    assert sorted(p.name for p in paths) == ["scan_11.stl", "scan_21.stl", "scan_gingiva.stl"][:len(paths)]
+    assert len(paths) == 2 + bool((labels == 0).any())
     assert read_scan(tmp_path / "scan_21.stl").mesh.n_faces == 3
 
 

@@ -256,6 +256,8 @@ def test_save_writes_the_labels_and_refuses_a_stale_revision(client, folder, bat
     assert revision != d["revision"] and client.get(f"/api/scan/{PLANTED}").get_json()["revision"] == revision
     np.testing.assert_array_equal(read_scan(folder / f"{PLANTED}.ply").face_labels, fixed)
     assert next(s for s in client.get("/api/scans").get_json() if s["stem"] == PLANTED)["reviewed"]
+    measured = json.loads((folder / f"{PLANTED}.json").read_text())["measurements"]  # measured again
+    assert sorted(map(int, measured["teeth"])) == sorted(int(t) for t in np.unique(fixed) if t)
 
     after = _files(folder)  # a second tab, opened before that save, saves: refused, nothing written
     r = client.post(f"/api/scan/{PLANTED}/save", json=body | {"labels": _b64(labels, "u1")})

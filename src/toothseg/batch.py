@@ -41,10 +41,17 @@ from .io import READ_FORMATS, atomic_path
 from .pipeline import Segmenter, segment_file
 from .threads import limit_threads, threads_per_worker
 
-__all__ = ["SUMMARY", "SAVE_EVERY_S", "COLUMNS", "Row", "find_scans", "run_batch", "read_summary", "write_summary"]
+__all__ = ["SUMMARY", "TEETH_CSV", "BOLTON_CSV", "SAVE_EVERY_S", "COLUMNS", "Row", "find_scans", "run_batch",
+           "read_summary", "write_summary", "write_measurement_tables"]
 
 SUMMARY = "summary.csv"
 """File name of the summary in the output folder."""
+
+TEETH_CSV = "teeth.csv"
+"""One row per tooth of every scan of a run (:func:`write_measurement_tables`)."""
+
+BOLTON_CSV = "bolton.csv"
+"""One row per patient with both jaws in a run: Bolton's ratios (:func:`toothseg.measure.bolton`)."""
 
 SAVE_EVERY_S = 2.0
 """Least seconds between two rewrites of the summary during a run."""
@@ -129,6 +136,66 @@ class _Job:
     threads: int | None
     stamp: str
     settings: str
+
+
+def write_measurement_tables(out: str | Path, docs: list[dict], index: bool = False) -> list[Path]:
+    """Write ``OUT/teeth.csv`` (a row per tooth: scan, jaw, FDI and its measurements) and ``OUT/bolton.csv``
+    (a row per patient with both jaws: :func:`toothseg.measure.bolton` of their widths) from the scans'
+    JSON documents ``docs`` (each with ``file`` (its output path relative to OUT, without suffix), ``jaw``,
+    ``id_patient`` and ``measurements``); with ``index``, also ``OUT/index.html``
+    (:func:`toothseg.report.write_index`, each doc's ``report`` page linked). Returns the files written."""
+    from .measure import bolton_by_patient
+
+    out = Path(out)
+    lengths = ("mesiodistal_mm", "buccolingual_mm", "crown_height_mm", "crown_area_mm2")
+    teeth = [{"scan": d["file"], "jaw": d["jaw"], "fdi": fdi} | {k: m[k] for k in lengths}
+             for d in docs for fdi, m in d["measurements"]["teeth"].items()]
+    pairs = bolton_by_patient(docs)
+    ratios = [{"patient": p, "ratio": name} | {k: b.get(k, "") for k in _BOLTON_COLUMNS[2:]}
+              | {"missing": " ".join(map(str, b.get("missing", [])))} for p, r in pairs.items() for name, b in r.items()]
+    written = [_write_csv(out / TEETH_CSV, ("scan", "jaw", "fdi", *lengths), teeth),
+               _write_csv(out / BOLTON_CSV, _BOLTON_COLUMNS, ratios)]
+    if index:
+        from .report import INDEX, write_index
+
+        entries = [{"stem": d["file"], "report": d["report"], "jaw": d["jaw"], "teeth": list(d["measurements"]["teeth"]),
+                    "needs_review": d.get("needs_review", False),
+                    "discrepancy_mm": d["measurements"]["arch"]["discrepancy_mm"]} for d in docs if d.get("report")]
+        written.append(write_index(out / INDEX, entries, pairs))
+    return written
+
+
+_BOLTON_COLUMNS = ("patient", "ratio", "ratio_percent", "norm_percent", "norm_sd", "upper_sum_mm", "lower_sum_mm",
+                   "excess_in", "excess_mm", "missing")
+
+
+def _write_csv(path: Path, columns: Sequence[str], rows: list[dict]) -> Path:
+    """``rows`` under ``columns``, atomically."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, columns)
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def _result_docs(out: Path, rows: Sequence[Row]) -> list[dict]:
+    """The JSON documents of the scans done (``ok`` or ``skipped``) whose JSON holds measurements, with
+    ``file`` and ``report`` (relative to ``out``) added."""
+    import json
+
+    from .report import REPORT_SUFFIX
+
+    docs = []
+    for row in rows:
+        js = [o for o in row.outputs if o.endswith(".json")] if row.status in _DONE else []
+        if not js or not (out / js[0]).is_file():
+            continue
+        doc = json.loads((out / js[0]).read_text(encoding="utf-8"))
+        if "measurements" in doc:
+            stem = js[0][:-len(".json")]
+            report = f"{stem}{REPORT_SUFFIX}"
+            docs.append(doc | {"file": stem, "report": report if report in row.outputs else None})
+    return docs
 
 
 def find_scans(folder: str | Path, recursive: bool = False) -> list[Path]:
@@ -377,4 +444,7 @@ def run_batch(
     finally:
         if summary is not None:
             write_summary(summary, rows)
-    return [result[i] for i in range(len(scans))]
+    done = [result[i] for i in range(len(scans))]
+    if any(r.status in _DONE for r in done):
+        write_measurement_tables(out, _result_docs(out, done), index=bool(options.get("report")))
+    return done

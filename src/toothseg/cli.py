@@ -127,6 +127,8 @@ def _parser() -> argparse.ArgumentParser:
                         "2-10 mm closer to the teeth), density (re-simplified to 0.5-1x its faces); default none")
     t.add_argument("--no-feature-augment", action="store_true",
                    help="train without the feature-space augmentation (mirror, frame error, scale, noise): the ablation")
+    t.add_argument("--no-coord", action="store_true",
+                   help="train the face networks without the COORD block (the face's position): the paper's ablation")
     t.add_argument("--crown-epochs", type=_positive, default=30, help="epochs of the crown network (default 30)")
     t.add_argument("--only-crowns", action="store_true",
                    help="keep the face networks already in --out; refit the chain model and train the crown network")
@@ -164,13 +166,30 @@ def _parser() -> argparse.ArgumentParser:
                    help="also write STEM.html: interactive 3D view (offline), hover shows FDI and confidence, "
                         "legend hides/shows teeth")
     s.add_argument("--tooth-meshes", action="store_true",
-                   help="also write OUT/STEM_teeth/STEM_FDI.ply: one mesh per tooth, its faces of the input")
+                   help="also write OUT/STEM_teeth/STEM_FDI.EXT per tooth and STEM_gingiva.EXT: their faces of the "
+                        "input, in its coordinates")
+    s.add_argument("--mesh-format", choices=("ply", "stl", "obj"), default="ply",
+                   help="format of --tooth-meshes (default ply; stl is what CAD and aligner software import)")
+    s.add_argument("--report", action="store_true",
+                   help="also write OUT/STEM_report.html (picture, odontogram, measurements, space analysis, "
+                        "confidence; self-contained) and OUT/index.html")
     s.add_argument("--recursive", action="store_true", help="folder inputs: also their sub-folders (mirrored in OUT)")
     s.add_argument("--workers", type=_positive, default=1, help="parallel processes (default 1: in this process)")
     s.add_argument("--executor", choices=("local", "dask"), default="local",
                    help="local (default) process pool, or dask: a Dask distributed cluster (needs --scheduler)")
     s.add_argument("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786")
     s.set_defaults(func=_cmd_segment)
+
+    # --- measure --------------------------------------------------------------
+    m = sub.add_parser("measure", help="tooth widths, space analysis and Bolton ratios of labelled scans "
+                                       "(a ground truth, a corrected output)")
+    m.add_argument("inputs", nargs="+", type=Path, metavar="LABELLED",
+                   help="labelled meshes: PLY with face 'label' (e.g. toothseg segment's output), or OBJ + Teeth3DS JSON")
+    m.add_argument("-o", "--out", type=Path, required=True,
+                   help="output folder: STEM_measurements.json per input, teeth.csv, bolton.csv (upper and lower "
+                        "of one patient paired by patient id or file name)")
+    m.add_argument("--report", action="store_true", help="also write OUT/STEM_report.html per input and OUT/index.html")
+    m.set_defaults(func=_cmd_measure)
 
     # --- review ---------------------------------------------------------------
     r = sub.add_parser("review", help="review and correct segmented scans in the browser (a local web app)")
@@ -211,12 +230,56 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     rows = run_batch(args.inputs, args.out, workers=args.workers, executor=args.executor, scheduler=args.scheduler,
                      jaw=args.jaw, model=args.model, recursive=args.recursive,
                      summary=args.out / SUMMARY if folders else None, on_row=report,
-                     render=args.render, viewer=args.viewer, tooth_meshes=args.tooth_meshes)
+                     render=args.render, viewer=args.viewer, tooth_meshes=args.tooth_meshes,
+                     mesh_format=args.mesh_format, report=args.report)
     n = Counter(r.status for r in rows)
     if folders:
         print(f"{len(rows)} scans: {n['ok']} segmented, {n['skipped']} done before, {n['error']} failed; "
               f"{args.out / SUMMARY}")
     return 2 if n["error"] else 0
+
+
+def _cmd_measure(args: argparse.Namespace) -> int:
+    import json
+
+    from .batch import write_measurement_tables
+    from .io import read_scan, write_text_atomic
+    from .measure import bolton_by_patient, measure
+    from .orient import canonical_frame
+    from .report import REPORT_SUFFIX, write_report
+
+    scans = [read_scan(p) for p in args.inputs]
+    for s in scans:
+        if s.face_labels is None or not (s.face_labels > 0).any():
+            raise InputError(f"{s.path}: no tooth labels (give a PLY with a face 'label' property, or an OBJ with "
+                             "its Teeth3DS JSON beside it)")
+        if s.jaw is None:
+            raise InputError(f"{s.path}: its labels mix upper and lower teeth")
+    names = [s.path.stem for s in scans]
+    if len(set(names)) < len(names):
+        raise InputError("two inputs have the same file name; their outputs would overwrite each other")
+    docs, frames = [], []
+    for s in scans:
+        frames.append(canonical_frame(s.mesh))
+        docs.append({"file": s.path.stem, "jaw": s.jaw, "id_patient": s.id_patient or s.path.stem.split("_")[0],
+                     "measurements": measure(s.mesh, s.face_labels, s.jaw, frames[-1]).to_json(),
+                     "report": f"{s.path.stem}{REPORT_SUFFIX}" if args.report else None})
+    pairs = bolton_by_patient(docs)
+    for s, d, frame in zip(scans, docs, frames):
+        if d["id_patient"] in pairs:
+            d["bolton"] = pairs[d["id_patient"]]
+        out = args.out / f"{s.path.stem}_measurements.json"
+        write_text_atomic(out, json.dumps({k: d[k] for k in ("id_patient", "jaw", "measurements", "bolton") if k in d},
+                                          indent=1))
+        written = [out]
+        if args.report:
+            title = f"{s.path.stem}: {s.jaw} jaw, {len(d['measurements']['teeth'])} teeth (labels given)"
+            written.append(write_report(args.out / d["report"], title, frame.apply(s.mesh), s.face_labels, s.jaw,
+                                        d["measurements"], bolton=d.get("bolton")))
+        print(f"{s.path}: {s.jaw} jaw, {len(d['measurements']['teeth'])} teeth -> {', '.join(map(str, written))}")
+    for f in write_measurement_tables(args.out, docs, index=args.report):
+        print(f)
+    return 0
 
 
 def _cmd_features(args: argparse.Namespace) -> int:
@@ -336,6 +399,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     opts += ["--sources", *args.sources] if args.sources is not None else []
     opts += ["--augment", *args.augment] if args.augment else []
     opts += ["--no-feature-augment"] if args.no_feature_augment else []
+    opts += ["--no-coord"] if args.no_coord else []
     opts += ["--crown-epochs", str(args.crown_epochs)] if args.crown_epochs != 30 else []
     opts += ["--only-crowns"] if args.only_crowns else []
     command = "toothseg train " + shlex.join(opts)
@@ -347,6 +411,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
             faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
             sources=args.sources, augment=args.augment, feature_augment=not args.no_feature_augment,
+            coord=not args.no_coord,
         )
     fit_arch_model(args.data, sources=args.sources).save(args.out / ARCH_FILE)  # the numbering's statistics, same scans
     fit_crown_model(args.data, sources=args.sources, epochs=args.crown_epochs, seed=args.seed).save(

@@ -33,7 +33,7 @@ from .errors import reading
 from .fdi import all_labels, mirror
 from .io.atomic import write_text_atomic
 from .mesh import Mesh
-from .teeth import arch_order, tooth_instances
+from .teeth import arch_order, chain_tangents, tooth_instances
 
 __all__ = [
     "CROWN_FDI", "CROWN_FILE", "N_CLASSES", "crown_class", "chain_tangents", "local_frames", "crown_cloud",
@@ -58,17 +58,6 @@ MIRROR_CLASS[0] = 0
 def crown_class(fdi: np.ndarray) -> np.ndarray:
     """Class index of FDI numbers (0 for gingiva or anything that is not a permanent tooth)."""
     return _LUT[np.clip(np.asarray(fdi, dtype=np.int64), 0, 99)]
-
-
-def chain_tangents(xy: np.ndarray) -> np.ndarray:
-    """(K, 2) unit mesiodistal direction of each of K arch-ordered tooth centroids (K, 2): from the
-    previous to the next tooth (one-sided at the ends; +x for a single tooth)."""
-    k = len(xy)
-    if k < 2:
-        return np.tile([1.0, 0.0], (k, 1))
-    i = np.arange(k)
-    md = xy[np.minimum(i + 1, k - 1)] - xy[np.maximum(i - 1, 0)]
-    return md / np.maximum(np.linalg.norm(md, axis=1, keepdims=True), 1e-12)
 
 
 def local_frames(tangents: np.ndarray) -> np.ndarray:

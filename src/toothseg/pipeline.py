@@ -32,7 +32,7 @@ from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, backproject, upsample
 from .teeth import fdi_probabilities
 from .validate import check_scan
 
-__all__ = ["Segmentation", "Segmenter", "segment_file", "crown_lift", "MIN_CROWN_LIFT"]
+__all__ = ["Segmentation", "Segmenter", "segment_file", "crown_lift", "MIN_CROWN_LIFT", "MESH_FORMATS"]
 
 
 @dataclass
@@ -297,52 +297,69 @@ def crown_lift(mesh: Mesh, p_tooth: np.ndarray) -> float:
     return float(np.average(z[t], weights=a[t]) - np.average(z[~t], weights=a[~t]))
 
 
+MESH_FORMATS = ("ply", "stl", "obj")
+"""Formats of ``--tooth-meshes``: PLY and OBJ, and STL (what CAD and aligner software import per tooth)."""
+
+
 def segment_file(
     path: str | Path, out_dir: str | Path, segmenter: Segmenter, jaw: str | None = "auto",
     progress: Callable[[str], None] | None = None, render: bool = False, viewer: bool = False,
-    tooth_meshes: bool = False,
+    tooth_meshes: bool = False, mesh_format: str = "ply", report: bool = False,
 ) -> tuple[Segmentation, list[Path]]:
     """Segment one scan file and write ``OUT_DIR/STEM.ply`` (the input's vertices and faces in
     their order, face ``label`` = FDI, colours, ``confidence``) and ``OUT_DIR/STEM.json``
-    (Teeth3DS: per-vertex ``labels`` and ``instances``); with ``render``, also ``OUT_DIR/STEM.png``
+    (Teeth3DS: per-vertex ``labels`` and ``instances``, the numbering's review keys and the
+    ``measurements`` of :func:`toothseg.measure.measure`); with ``render``, also ``OUT_DIR/STEM.png``
     (:func:`toothseg.render.render_views` of the canonical-frame scan); with ``viewer``, also
     ``OUT_DIR/STEM.html`` (:func:`toothseg.viewer.write_viewer`: interactive, offline); with
-    ``tooth_meshes``, also ``OUT_DIR/STEM_teeth/STEM_FDI.ply`` per tooth (its faces, input
-    coordinates; files there of teeth no longer found are removed). Returns the result and the files."""
+    ``tooth_meshes``, also ``OUT_DIR/STEM_teeth/STEM_FDI.EXT`` per tooth and ``STEM_gingiva.EXT``
+    (their faces, input coordinates, ``mesh_format`` of :data:`MESH_FORMATS`; files there of teeth
+    no longer found are removed); with ``report``, also ``OUT_DIR/STEM_report.html``
+    (:func:`toothseg.report.write_report`). Returns the result and the files."""
     from .io import read_scan, write_ply, write_teeth3ds_json, write_tooth_meshes
+    from .measure import measure
 
+    if mesh_format not in MESH_FORMATS:
+        raise InputError(f"mesh format must be one of {', '.join(MESH_FORMATS)}, not {mesh_format!r}")
     p = Path(path)
     scan = read_scan(p)
     try:
         seg = segmenter.segment(scan.mesh, jaw, progress)
     except InputError as e:  # the stages' messages do not know the file
         raise InputError(f"{p}: {e}") from None
+    measured = measure(scan.mesh, seg.labels, seg.jaw, seg.frame).to_json()
     out = Path(out_dir)
     stem = p.stem
     written: list[Path] = []
     try:  # every file or none (each one is written atomically)
         written.append(write_ply(out / f"{stem}.ply", scan.mesh, seg.labels, seg.confidence))
         written.append(write_teeth3ds_json(out / f"{stem}.json", scan.mesh, seg.labels, seg.jaw,
-                                           scan.id_patient or stem.split("_")[0], seg.review))
+                                           scan.id_patient or stem.split("_")[0],
+                                           seg.review | {"measurements": measured}))
         title = f"{stem}: {seg.jaw} jaw, {len(seg.teeth)} teeth, numbering confidence {seg.scan_confidence:.2f}"
         title += " — NEEDS REVIEW" if seg.needs_review else ""
+        canonical = seg.frame.apply(scan.mesh)
         if render:
             from .render import render_views
 
-            written.append(render_views(seg.frame.apply(scan.mesh), seg.labels, seg.confidence,
-                                        out / f"{stem}.png", title=title, jaw=seg.jaw))
+            written.append(render_views(canonical, seg.labels, seg.confidence, out / f"{stem}.png", title=title,
+                                        jaw=seg.jaw))
         if viewer:
             from .viewer import write_viewer
 
-            written.append(write_viewer(out / f"{stem}.html", seg.frame.apply(scan.mesh), seg.labels,
-                                        seg.confidence, title))
+            written.append(write_viewer(out / f"{stem}.html", canonical, seg.labels, seg.confidence, title))
+        if report:
+            from .report import REPORT_SUFFIX, write_report
+
+            written.append(write_report(out / f"{stem}{REPORT_SUFFIX}", title, canonical, seg.labels, seg.jaw,
+                                        measured, seg.confidence, seg.review))
         if tooth_meshes:
-            written += write_tooth_meshes(out / f"{stem}_teeth", stem, scan.mesh, seg.labels, ".ply")
+            written += write_tooth_meshes(out / f"{stem}_teeth", stem, scan.mesh, seg.labels, f".{mesh_format}")
     except BaseException:
         for w in written:
             w.unlink(missing_ok=True)
         raise
     if tooth_meshes:  # a tooth found by an earlier run but not now leaves no file behind
-        for stale in set((out / f"{stem}_teeth").glob("*.ply")) - set(written):
+        for stale in set((out / f"{stem}_teeth").glob(f"*.{mesh_format}")) - set(written):
             stale.unlink()
     return seg, written

@@ -8,6 +8,8 @@ algorithm), Lambert-shaded by a light fixed to the camera, in their FDI colour
 
 from __future__ import annotations
 
+import io
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +25,8 @@ from .fdi import Jaw, colors, jaw_of, left_sign
 from .io import atomic_path
 from .mesh import Mesh
 
-__all__ = ["LOW_CONFIDENCE", "View", "anatomical_views", "render_occlusal", "render_views", "save_png"]
+__all__ = ["LOW_CONFIDENCE", "View", "anatomical_views", "render_occlusal", "render_views", "views_figure", "views_png",
+           "save_png"]
 
 LOW_CONFIDENCE = 0.5
 """Faces whose label confidence is below this are drawn darkened and hatched."""
@@ -146,6 +149,20 @@ def render_views(
     a legend of the teeth present, and faces with ``confidence < LOW_CONFIDENCE`` darkened and
     hatched. ``jaw`` names the side views (default: from the labels, else upper). Written
     atomically; returns the path."""
+    return save_png(views_figure(mesh, labels, confidence, title, jaw), path)
+
+
+def views_png(mesh: Mesh, labels: np.ndarray, confidence: np.ndarray | None, title: str | None = None,
+              jaw: Jaw | None = None) -> bytes:
+    """The picture of :func:`render_views` as PNG bytes (to embed in a page)."""
+    buf = io.BytesIO()
+    views_figure(mesh, labels, confidence, title, jaw).savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def views_figure(mesh: Mesh, labels: np.ndarray, confidence: np.ndarray | None, title: str | None = None,
+                 jaw: Jaw | None = None) -> Figure:
+    """The figure of :func:`render_views`."""
     labels = np.asarray(labels, dtype=np.int64)
     conf = None if confidence is None else np.asarray(confidence, dtype=np.float64)
     jaw_ = jaw or jaw_of(labels) or "upper"
@@ -170,4 +187,4 @@ def render_views(
                frameon=False)
     if title:
         fig.suptitle(title, fontsize=11)
-    return save_png(fig, path)
+    return fig

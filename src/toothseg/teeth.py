@@ -39,6 +39,7 @@ __all__ = [
     "fdi_probabilities",
     "arch_parameter",
     "arch_order",
+    "chain_tangents",
 ]
 
 #: mean longest breadth (mm) per tooth type 1..8 (index 0 unused) over the 130 scans of the shared
@@ -305,3 +306,14 @@ def arch_order(mesh: Mesh, inst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     cent = np.stack([np.bincount(inst, weights=a * c[:, d], minlength=k) / w for d in range(3)], axis=1)[ids]
     order = np.argsort(arch_parameter(cent[:, :2], area[ids]), kind="stable")
     return ids[order], cent[order]
+
+
+def chain_tangents(xy: np.ndarray) -> np.ndarray:
+    """(K, 2) unit mesiodistal direction of each of K arch-ordered tooth centroids (K, 2): from the
+    previous to the next tooth (one-sided at the ends; +x for a single tooth)."""
+    k = len(xy)
+    if k < 2:
+        return np.tile([1.0, 0.0], (k, 1))
+    i = np.arange(k)
+    md = xy[np.minimum(i + 1, k - 1)] - xy[np.maximum(i - 1, 0)]
+    return md / np.maximum(np.linalg.norm(md, axis=1, keepdims=True), 1e-12)

@@ -110,10 +110,11 @@ def write_mesh(
 def write_tooth_meshes(
     out_dir: str | Path, stem: str, mesh: Mesh, face_labels: np.ndarray, ext: str = ".stl"
 ) -> list[Path]:
-    """One mesh file per tooth, ``OUT_DIR/STEM_FDI.ext`` (unreferenced vertices dropped)."""
+    """One mesh file per tooth, ``OUT_DIR/STEM_FDI.ext``, and one of the gingiva, ``OUT_DIR/STEM_gingiva.ext``,
+    each with its faces of ``mesh`` in its coordinates (unreferenced vertices dropped)."""
     lab = np.asarray(face_labels)
     paths = []
-    for t in np.unique(lab[lab > 0]):
+    for t in np.unique(lab):
         sub, _ = mesh.submesh(lab == t)
-        paths += write_mesh(Path(out_dir) / f"{stem}_{int(t)}{ext}", sub)
+        paths += write_mesh(Path(out_dir) / f"{stem}_{int(t) if t else 'gingiva'}{ext}", sub)
     return paths

@@ -21,7 +21,7 @@ import os
 import subprocess
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -197,6 +197,7 @@ def train_variant(
     sources: Sequence[str] | None = None,
     augment: Sequence[str] = (),
     feature_augment: bool = True,
+    coord: bool = True,
 ) -> NetBundle:
     """Train ``variant`` on the train split of ``data`` (one or more data folders: shared data,
     reviewed folders), select on its val split,
@@ -206,13 +207,16 @@ def train_variant(
     ``eval_faces`` faces per val scan for the final accuracy (None: all); ``sources`` the
     manifest sources trained and selected on (None: all; the source-transfer protocol leaves one out);
     ``augment`` the mesh-level variants added to every train scan (:data:`.meshaug.MESH_AUGMENTATIONS`);
-    ``feature_augment`` False trains without :class:`.augment.FeatureAugmenter` (the ablation)."""
+    ``feature_augment`` False trains without :class:`.augment.FeatureAugmenter` (the ablation);
+    ``coord`` False trains without the COORD block (the face's position) whatever the variant says
+    (the paper's own ablation, Table 3)."""
     v = VARIANTS[variant]
+    v = replace(v, use_coord=v.use_coord and coord)
     out = Path(out)
     coords = coord_columns()
     entries = SharedDataset(data, split=("train", "val"), source=sources).entries
     scans = sorted(f"{e.split}:{e.source}:{e.file}" for e in entries) + [f"augment:{a}" for a in augment] \
-        + ([] if feature_augment else ["no-feature-augment"])
+        + ([] if feature_augment else ["no-feature-augment"]) + ([] if v.use_coord else ["no-coord"])
     data_id = hashlib.sha1("\n".join(scans).encode()).hexdigest()[:16]  # resume only on the same scans
 
     def trainer(task: str, features_augment: FeatureAugmenter | None = None) -> Trainer:
@@ -250,6 +254,7 @@ def train_variant(
         "training_command": command,
         "git_commit": git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
         "train_scans": len(train) // (1 + len(augment)), "mesh_augment": list(augment), "feature_augment": feature_augment,
+        "use_coord": v.use_coord,
         "val_scans": len(val), "faces_per_scan": faces_per_scan,
         "sources": sorted({s.source for s in train}),
         "training": training, "total_seconds": time.perf_counter() - t_start,

@@ -10,10 +10,12 @@ Saving a correction (:meth:`ReviewFolder.save`) writes, each file atomically:
 
 - ``STEM.ply``: the corrected labels and colours; ``confidence`` kept, 1 on the faces whose label
   the correction changed (a person chose it);
-- ``STEM.json``: Teeth3DS labels of the corrected labels and jaw; the segmentation's review keys
+- ``STEM.json``: Teeth3DS labels of the corrected labels and jaw, their ``measurements``
+  (:func:`toothseg.measure.measure`, measured again); the segmentation's review keys
   (``needs_review``, ``confidence``, ``jaw_probability``) kept as the automatic result's, with
   ``reviewed`` (true), ``reviewed_by``, ``reviewed_at`` added and ``tooth_confidence`` 1 for the
   teeth the correction touched (dropped for teeth no longer there);
+- ``STEM_report.html``, where the segmentation wrote one: written again from the corrected labels;
 - ``STEM.auto.ply``, ``STEM.auto.json``: the automatic result, copied by the first save after a
   segmentation (when ``STEM.json`` has no ``reviewed`` key yet), never overwritten by a review;
 - ``STEM.edits.json``: the edit log, a list of ``{who, when (ISO 8601 UTC), edits, revision,
@@ -48,6 +50,9 @@ from ..batch import SUMMARY, Row, read_summary, write_summary
 from ..errors import InputError
 from ..fdi import JAWS, Jaw, is_valid, jaw_labels
 from ..io import atomic_path, read_scan, write_ply, write_teeth3ds_json
+from ..measure import measure
+from ..orient import canonical_frame
+from ..report import REPORT_SUFFIX, write_report
 from ..io.ply import read_face_confidence
 from ..mesh import Mesh
 from .edits import EditError
@@ -244,11 +249,13 @@ class ReviewFolder:
             changed = old != new
             when = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
             present = _teeth(new)
+            frame = canonical_frame(scan.mesh)
             touched = set(_teeth(np.concatenate([old[changed], new[changed]])))
             kept = {k: v for k, v in doc.get("tooth_confidence", {}).items() if int(k) in present}
             review = {k: v for k, v in doc.items() if k not in _TEETH3DS_KEYS} | {
                 "tooth_confidence": {str(t): 1.0 if t in touched else kept.get(str(t), 1.0) for t in present},
-                "reviewed": True, "reviewed_by": who, "reviewed_at": when}
+                "reviewed": True, "reviewed_by": who, "reviewed_at": when,
+                "measurements": measure(scan.mesh, new, jaw, frame).to_json()}
             targets = [ply, js, log_path] + ([self.summary] if self.summary.is_file() else [])
             with ExitStack() as stack:  # every file written to its temporary first, then all renamed
                 tmp = [stack.enter_context(atomic_path(t)) for t in targets]
@@ -259,6 +266,11 @@ class ReviewFolder:
                 tmp[2].write_text(json.dumps(log, indent=1))
                 if len(tmp) > 3:
                     write_summary(tmp[3], self._reviewed_rows(stem, jaw, present))
+            page = self.root / f"{stem}{REPORT_SUFFIX}"
+            if page.is_file():  # a report written with the segmentation shows the correction too
+                write_report(page, f"{stem}: {jaw} jaw, {len(present)} teeth (reviewed)",
+                             frame.apply(scan.mesh), new, jaw, review["measurements"],
+                             review=review)
         return revision
 
     def _reviewed_rows(self, stem: str, jaw: Jaw, teeth: list[int]) -> dict[str, Row]:
