@@ -1,4 +1,4 @@
-"""Where the teeth/gingiva errors lie (issue [generalise]): against the annotated tooth border, per source.
+"""Where the teeth/gingiva errors lie: against the annotated tooth border, per source.
 
 For every scan of ``--splits`` (default val + test) the bundled default model (or ``--model``) segments
 the scan and, on the teeth/gingiva labelling (tooth = any FDI label), this measures the area shares

@@ -1,4 +1,4 @@
-"""The crown network (toothseg.crowns) and what it changes in the numbering (issue [crowns]).
+"""The crown network (toothseg.crowns) and what it changes in the numbering.
 
 Works on the recorded pipeline runs of ``benchmarks/numbering.py --cache RUNS.pkl`` (the
 networks' mesh, its tooth instances, the type probabilities and the geometric jaw prior of each

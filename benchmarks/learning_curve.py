@@ -1,4 +1,4 @@
-"""How the raw tooth-type accuracy grows with the number of training scans (issue [nets]).
+"""How the raw tooth-type accuracy grows with the number of training scans.
 
 Trains the type network of a variant (default ``nn``, the bundled model's) on seeded random
 subsets of the shared train split's patients (both jaws of a patient together), each with the

@@ -1,5 +1,5 @@
 """The whole-arch numbering (toothseg.numbering) on real scans: identification, jaw,
-missing teeth (issue [numbering]).
+missing teeth.
 
 Runs the pipeline once per scan of the chosen splits with the jaw detected, records what
 :meth:`toothseg.numbering.ArchModel.number` receives (instances and type probabilities on the

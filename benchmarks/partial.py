@@ -1,4 +1,4 @@
-"""Partial arches (issue [numbering], item 5): crops of the val/test scans, randomly posed, segmented
+"""Partial arches: crops of the val/test scans, randomly posed, segmented
 end to end with the bundled model; FDI identification per kind of crop.
 
 A crop keeps the faces of the chosen ground-truth teeth plus the gingiva within ``--margin`` mm

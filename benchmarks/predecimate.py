@@ -1,4 +1,4 @@
-"""Accuracy and time of the QEM pre-decimation of large scans (issue [speed], item 2).
+"""Accuracy and time of the QEM pre-decimation of large scans.
 
 On synthetic arches with exact labels (:func:`toothseg.synth.make_arch`, ``--arches`` as
 ``JAW:FACES:SEED``), :meth:`toothseg.pipeline.Segmenter.segment` runs once per ``--ratios`` value

@@ -1,4 +1,4 @@
-"""End-to-end accuracy and speed of ``toothseg segment`` (issue [segment], paper Tables 6–7).
+"""End-to-end accuracy and speed of ``toothseg segment`` (paper Tables 6–7).
 
 Accuracy: every scan of the chosen splits of ../shared/data, per source: area-weighted accuracy
 after each stage (CNN, + graph cut, + numbering with the sticky split, + full-resolution

@@ -1,4 +1,4 @@
-"""Speed per stage and peak memory of ``toothseg segment`` (issue [speed]), paired against a git ref.
+"""Speed per stage and peak memory of ``toothseg segment``, paired against a git ref.
 
 Scans: synthetic upper arches (:func:`toothseg.synth.make_arch`, seed 0) at ``--sizes`` faces,
 written once to ``OUT/scans``, and the real ``--real`` scans of ../shared/data when present.

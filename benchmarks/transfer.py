@@ -1,4 +1,4 @@
-"""Source transfer (issue [generalise]): train without a source, score that source.
+"""Source transfer: train without a source, score that source.
 
 For every source of the manifest (or ``--sources``): the ``nn`` recipe (or ``--variant two-level``) is trained and selected
 on the train and val splits of the *other* sources (``toothseg train --sources ...``, the
@@ -15,7 +15,7 @@ recipe; the default is the bundled model's recipe. ``--augment trim`` (or ``dens
 :mod:`toothseg.nets.meshaug`'s variants of every train scan to every model trained here;
 ``--no-feature-augment`` trains them without the feature-space augmentation (its ablation). Models are written to ``OUT/without-SOURCE``
 and reused when their ``meta.json`` has the same training command; ``--resume`` continues stopped trainings from
-their checkpoints (a long one can be spread over sessions), ``--train-only`` trains the held-out models and stops
+their checkpoints (a long one can be spread over several runs), ``--train-only`` trains the held-out models and stops
 (``benchmarks/peers/compare.py`` scores them).
 
 Run: ``nice .venv/bin/python benchmarks/transfer.py --out /work/runs/transfer --cache /work/cache/features``

@@ -1,4 +1,4 @@
-"""toothseg beside MeshSegNet and DGCNN on the same scans, CPU and metrics (issue [peers]).
+"""toothseg beside MeshSegNet and DGCNN on the same scans, CPU and metrics.
 
 Methods: ``toothseg`` (the bundled default), ``toothseg two-level`` (the bundled Table 1 CNNs) and
 the peers of this folder, each trained by ``train.py`` into ``PEERS/NAME/all`` (every source),

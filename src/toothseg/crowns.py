@@ -1,4 +1,4 @@
-"""Whole-crown tooth identity (issue [crowns]): one network that reads a tooth instance as a
+"""Whole-crown tooth identity: one network that reads a tooth instance as a
 whole — its surface as points with normals in a tooth-local frame, no absolute position — and
 gives its FDI class (jaw, side, type) or "not a crown".
 
@@ -159,7 +159,7 @@ def crown_pools(mesh: Mesh, labels: np.ndarray, negatives: int = 2, seed: int = 
 
 @dataclass
 class CrownAugment:
-    """What makes a ground-truth crown look like a predicted one (issue [crowns], Deliver 1):
+    """What makes a ground-truth crown look like a predicted one:
     its border moved by up to ``border_mm`` (eroded or dilated), with probability ``sliver_p`` a
     sliver of the neighbouring tooth up to ``sliver_mm`` attached, up to ``drop`` of its surface
     cut off on one side, a rotation about the occlusal axis of up to ``turn_deg``, a scale of up
@@ -403,8 +403,8 @@ def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_pro
                      min_area: float = 10.0, reach_mm: float = 8.0) -> np.ndarray:
     """(F,) candidate ids 1..C (0 elsewhere): connected regions of the faces that the label
     optimisation left gingiva (``types`` 0) but the teeth/gingiva network gives at least ``min_prob``
-    of being tooth, of at least ``min_area`` mm², within ``reach_mm`` of a tooth (issue [crowns],
-    Deliver 3: e.g. a partly erupted third molar behind the second molar)."""
+    of being tooth, of at least ``min_area`` mm², within ``reach_mm`` of a tooth (e.g. a
+    partly erupted third molar behind the second molar)."""
     types = np.asarray(types)
     cand = tooth_instances(mesh, ((types == 0) & (np.asarray(p_tooth) >= min_prob)).astype(np.int64), min_area=0.0)
     if not cand.any() or not (types > 0).any():

@@ -1,4 +1,4 @@
-"""Doubt about a scan's teeth: which scans a person should review (issue [crowns], item 5).
+"""Doubt about a scan's teeth: which scans a person should review.
 
 The chain model's posterior (:class:`toothseg.numbering.Numbering`) counts its cues as
 independent and is overconfident, so one hand-set cut on it flags about half of the scans that

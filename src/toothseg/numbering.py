@@ -1,4 +1,4 @@
-"""Whole-arch FDI numbering: one probabilistic chain model of a jaw's teeth (issue [numbering]).
+"""Whole-arch FDI numbering: one probabilistic chain model of a jaw's teeth.
 
 Follows ToothInstanceNet (van Nistelrooij et al., 3DTeethLand, Int Dent J 2025): the tooth
 instances of a scan are ordered in one chain around the arch (:func:`arch_parameter`),

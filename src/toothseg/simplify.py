@@ -19,7 +19,7 @@ label optimisation's λ (Eq. 8, whose smoothness term grows against the data ter
 coarser) are tuned at that resolution, and on a 5k-face arch the teeth/gingiva cut otherwise
 removes every tooth.
 
-Large scans (issue [speed]): the region cut and the weighted collapse cost time in proportion to
+Large scans: the region cut and the weighted collapse cost time in proportion to
 the input's faces (on a 213k-face arch 1.9 s for the regions, 13.4 s for pymeshlab's collapse). A
 mesh with more than ``pre_decimate`` × the target's faces is therefore first brought down to that
 many by :meth:`Simplifier.pre_decimated`, a plain quadric collapse (fast-simplification, its open

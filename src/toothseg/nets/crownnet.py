@@ -1,4 +1,4 @@
-"""Point-cloud networks for whole crowns (issue [crowns]): one crown's points and normals in its
+"""Point-cloud networks for whole crowns: one crown's points and normals in its
 tooth-local frame, ``(B, 6, N)``, to unnormalised class scores ``(B, C)``.
 
 Two architectures, chosen by measurement (docs/RESULTS.md, "Crown classifier"):

@@ -1,4 +1,4 @@
-"""Inference without torch: the MLP variant's forward pass in NumPy (issue [speed]).
+"""Inference without torch: the MLP variant's forward pass in NumPy.
 
 Importing torch is most of a ``toothseg segment`` process's start-up, and the bundled default
 model is an :class:`toothseg.nets.models.MLP`, whose eval-mode forward pass is a few matrix

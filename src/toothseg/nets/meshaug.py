@@ -1,4 +1,4 @@
-"""Mesh-level augmentation of training scans (issue [generalise]): variants whose features are recomputed.
+"""Mesh-level augmentation of training scans: variants whose features are recomputed.
 
 :mod:`.augment` covers what acts on the COORD block alone (mirror, frame errors, scale, noise)
 on cached features. What differs between scanners and labs in the *surface* needs the 600

@@ -1,3 +1,3 @@
-"""Review and correct segmentations (issue [review]): :mod:`.edits` (the corrections, pure
+"""Review and correct segmentations: :mod:`.edits` (the corrections, pure
 functions on per-face labels), :mod:`.store` (a ``toothseg segment`` output folder: load, save
 with originals kept, an edit log and stale-save refusal); the web app sits on top of them."""
