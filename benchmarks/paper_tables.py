@@ -11,9 +11,10 @@
 - Fig. 9: accuracy vs the number of training scans (cached real features, nested random subsets
   of the train split, selection on val, evaluation on test).
 
-Results go to ``OUT/results/*.json`` (one file per experiment); after every run the section
-"Paper tables" of docs/RESULTS.md is rebuilt from all of them (between marker comments) with the
-paper's numbers beside ours, and docs/paper_fig9.png, docs/paper_fig10.png are redrawn. Trained
+Results go to ``OUT/results/*.json`` (one file per experiment); after every run
+docs/experiments/paper_tables.md (the full tables, which docs/RESULTS.md summarises) is rebuilt from all of
+them (between marker comments) with the paper's numbers beside ours, and docs/paper_fig9.png,
+docs/paper_fig10.png are redrawn. Trained
 models and the synthetic feature cache stay under ``OUT`` (outside the repository); a rerun with
 the same budget resumes finished trainings from their checkpoints.
 
@@ -28,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
 import sys
 import time
@@ -651,7 +653,7 @@ def _budget_notes() -> list[str]:
     ]
 
 
-def render(results: dict[str, dict], docs: Path) -> str:
+def render(results: dict[str, dict], docs: Path, page: Path) -> str:
     """The whole "Paper tables" section from the stored results (missing ones are marked)."""
     lines = ["## Paper tables (`benchmarks/paper_tables.py`)", "",
              "Section 5 of the paper re-run on our data by one command; this section is rewritten by "
@@ -677,10 +679,10 @@ def render(results: dict[str, dict], docs: Path) -> str:
     block("Table 6: label optimisation (test split)", "pass", p["table6"])
     block("Table 7: DCD before / after the full-resolution refinement, mm (test split)", "pass", p["table7"])
     block("Table 9: boundary error distribution (test split)", "pass", p["table9"])
-    f9 = render_fig9(results["fig9"]) + ["", f"![Fig. 9 on our data]({(docs / 'paper_fig9.png').name})"] \
+    f9 = render_fig9(results["fig9"]) + ["", f"![Fig. 9 on our data]({os.path.relpath(docs / 'paper_fig9.png', page.parent)})"] \
         if "fig9" in results else []
     block("Fig. 9: accuracy vs number of training scans (test split)", "fig9", f9)
-    f10 = f10 + ["", f"![Fig. 10 on synthetic arches]({(docs / 'paper_fig10.png').name})"] if "synth" in results else []
+    f10 = f10 + ["", f"![Fig. 10 on synthetic arches]({os.path.relpath(docs / 'paper_fig10.png', page.parent)})"] if "synth" in results else []
     block("Fig. 10: accuracy vs simplification ratio (synthetic, full resolution)", "synth", f10)
     return "\n".join(lines).rstrip() + "\n"
 
@@ -712,7 +714,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", nargs="+", default=None, help="Table 3: evaluate these model folders instead of training")
     ap.add_argument("--workers", type=int, default=2, help="processes for the synthetic arches")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--results", type=Path, default=REPO / "docs/RESULTS.md")
+    ap.add_argument("--results", type=Path, default=REPO / "docs/experiments/paper_tables.md",
+                    help="Markdown file whose marked block gets the full tables (docs/RESULTS.md summarises them)")
     ap.add_argument("--docs", type=Path, default=REPO / "docs", help="where the two PNGs go")
     args = ap.parse_args(argv)
     if not (args.data / "manifest.csv").is_file():
@@ -750,7 +753,7 @@ def main(argv: list[str] | None = None) -> int:
         plot_fig9(results["fig9"], args.docs / "paper_fig9.png")
     if "synth" in results:
         plot_fig10(results["synth"], args.docs / "paper_fig10.png")
-    write_section(args.results, render(results, args.docs))
+    write_section(args.results, render(results, args.docs, args.results))
     log(f"wrote the 'Paper tables' section of {args.results}")
     return 0
 

@@ -64,7 +64,7 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=None, help="scans (of each jaw: the first N of the splits)")
     ap.add_argument("--margin", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-crowns", action="store_true", help="number without the crown network (issue [crowns])")
+    ap.add_argument("--no-crowns", action="store_true", help="number without the crown network")
     ap.add_argument("--dump", type=Path, default=None,
                     help="every crop's result (identification, flag, the review model's signals) as a pickle")
     args = ap.parse_args()

@@ -18,6 +18,10 @@ and reused when their ``meta.json`` has the same training command; ``--resume`` 
 their checkpoints (a long one can be spread over several runs), ``--train-only`` trains the held-out models and stops
 (``benchmarks/peers/compare.py`` scores them).
 
+``--no-coord`` trains the face networks without the COORD block; ``--crown-epochs N`` trains the crown network per
+held-out source too (in ``OUT/../crowns/without-SOURCE``, shared by the recipes run beside each other), so that no
+learned stage but the review model has seen the held-out source.
+
 Run: ``nice .venv/bin/python benchmarks/transfer.py --out /work/runs/transfer --cache /work/cache/features``
 """
 
@@ -26,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +38,7 @@ import numpy as np
 from segment import COUNTS, accuracy
 from toothseg.data import SharedDataset, find_shared_data, read_manifest
 from toothseg.io.atomic import write_text_atomic
+from toothseg.crowns import CROWN_FILE, fit_crown_model
 from toothseg.nets.recipe import train_variant
 from toothseg.numbering import ARCH_FILE, fit_arch_model
 from toothseg.pipeline import Segmenter
@@ -51,23 +57,39 @@ METRICS = {  # name → how one group of per-scan rows becomes one number
 
 
 def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cache: str | None, seed: int,
-                  augment: list[str], variant: str = "nn", feature_augment: bool = True, resume: bool = False) -> Path:
+                  augment: list[str], variant: str = "nn", feature_augment: bool = True, resume: bool = False,
+                  coord: bool = True, crowns: Path | None = None) -> Path:
     """The ``variant`` model trained on ``sources`` only, with the mesh-level ``augment`` variants
-    (reused when already trained with this command; ``resume``: a stopped training continues from its checkpoints)."""
+    (reused when already trained with this command; ``resume``: a stopped training continues from its checkpoints);
+    ``coord`` False: without the COORD block; ``crowns``: a folder whose crown network (trained on the same
+    sources, :func:`trained_crowns`) is copied in."""
     opts = ["--data", str(root), "--out", str(model), "--variant", variant,
             "--faces-per-scan", str(budget["faces_per_scan"]), "--seed", str(seed), "--sources", *sources]
     opts += ["--epochs", str(budget["epochs"])] if budget["epochs"] is not None else []
     opts += ["--augment", *augment] if augment else []
     opts += [] if feature_augment else ["--no-feature-augment"]
+    opts += [] if coord else ["--no-coord"]
     command = "toothseg train " + shlex.join(opts)
     meta = model / "meta.json"
-    if meta.is_file() and (model / ARCH_FILE).is_file() and json.loads(meta.read_text()).get("training_command") == command:
-        return model
-    train_variant(root, model, variant=variant, cache_dir=cache, epochs=budget["epochs"],
-                  faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources,
-                  augment=augment, feature_augment=feature_augment, resume=resume)
-    fit_arch_model(root, sources=sources).save(model / ARCH_FILE)
+    if not (meta.is_file() and (model / ARCH_FILE).is_file() and json.loads(meta.read_text()).get("training_command") == command):
+        train_variant(root, model, variant=variant, cache_dir=cache, epochs=budget["epochs"],
+                      faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources,
+                      augment=augment, feature_augment=feature_augment, resume=resume, coord=coord)
+        fit_arch_model(root, sources=sources).save(model / ARCH_FILE)
+    if crowns is not None:
+        for name in (CROWN_FILE, "crowns.json"):
+            shutil.copy2(crowns / name, model / name)
     return model
+
+
+def trained_crowns(root: Path, folder: Path, sources: list[str], epochs: int, seed: int) -> Path:
+    """The crown network trained and selected on ``sources`` only (the ground truth's crowns, so one for
+    every face-network recipe), reused when ``folder`` holds one of these sources and epochs."""
+    done = folder / "crowns.json"
+    key = {"sources": sorted(sources), "epochs": epochs}
+    if not (done.is_file() and json.loads(done.read_text()).get("transfer") == key):
+        fit_crown_model(root, sources=sources, epochs=epochs, seed=seed).save(folder, meta={"transfer": key})
+    return folder
 
 
 def table(metric: str, groups: dict[str, dict[str, list[dict]]]) -> str:
@@ -111,6 +133,10 @@ def main() -> None:
                     help="recipe (toothseg train --variant); the in-source model is the bundled one of that name "
                          "(the bundled two-level was trained on the 130 ios3d + msn train scans, before teeth3ds16k's)")
     ap.add_argument("--resume", action="store_true", help="continue stopped held-out trainings from their checkpoints")
+    ap.add_argument("--no-coord", action="store_true", help="face networks without the COORD block (toothseg train --no-coord)")
+    ap.add_argument("--crown-epochs", type=int, default=0,
+                    help="also train the crown network per held-out source for this many epochs (0: the held-out "
+                         "models read the bundled crown network, which has seen every source)")
     ap.add_argument("--train-only", action="store_true",
                     help="train the held-out models and stop (for benchmarks/peers/compare.py, which scores them)")
     ap.add_argument("--recipes", nargs="+", type=Path, default=None, metavar="OUT",
@@ -125,19 +151,22 @@ def main() -> None:
     every = sorted({e.source for e in read_manifest(root)})
     budget = QUICK if args.quick else FULL
 
-    def train(folder: str, sources: list[str]) -> Path:
+    def train(folder: str, sources: list[str], crowns: Path | None = None) -> Path:
         return trained_model(root, args.out / folder, sources, budget, args.cache, args.seed, args.augment,
-                             args.variant, not args.no_feature_augment, args.resume)
+                             args.variant, not args.no_feature_augment, args.resume, not args.no_coord, crowns)
 
     def held_out(src: str) -> Path:
-        return train(f"without-{src}", [s for s in every if s != src])
+        rest = [s for s in every if s != src]
+        crowns = (trained_crowns(root, args.out.parent / "crowns" / f"without-{src}", rest, args.crown_epochs, args.seed)
+                  if args.crown_epochs else None)
+        return train(f"without-{src}", rest, crowns)
 
     if args.train_only:
         for src in args.sources or every:
             print(held_out(src))
         return
     in_model = args.in_source_model or (None if args.variant == "nn" else args.variant)
-    changed = bool(args.augment) or args.no_feature_augment  # the bundled recipe changed: train its in-source twin
+    changed = bool(args.augment) or args.no_feature_augment or args.no_coord  # the recipe changed: its in-source twin
     if args.in_source_model is None and (args.quick or changed):
         in_model = train("all-sources", every)
     in_source = Segmenter(model=in_model)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from toothseg.batch import SUMMARY, find_scans, run_batch
+from toothseg.batch import BOLTON_CSV, SUMMARY, TEETH_CSV, find_scans, run_batch
 from toothseg.cli import main
 from toothseg.io import read_scan, write_ply
 from toothseg.synth import make_arch
@@ -147,7 +148,8 @@ def test_bad_files_error_rows_others_go_on(folder, first, tmp_path, capsys) -> N
     assert any("s0_upper.stl: same output name as" in ln for ln in lines)
     status = {k: r["status"] for k, r in _summary(out).items()}
     assert status == {"a_junk.stl": "error", "b_junk.ply": "error", "s0_upper.stl": "error", "s0_upper.ply": "ok"}
-    assert sorted(p.name for p in out.iterdir()) == ["s0_upper.json", "s0_upper.ply", SUMMARY]
+    assert sorted(p.name for p in out.iterdir()) == sorted([BOLTON_CSV, "s0_upper.json", "s0_upper.ply", SUMMARY,
+                                                            TEETH_CSV])
     np.testing.assert_array_equal(_labels(out)["s0_upper"], _labels(first[0])["s0_upper"])
 
 
@@ -185,3 +187,16 @@ def test_process_pool_gives_the_same_labels(folder, first, tmp_path, capsys) -> 
 def test_dask_needs_a_scheduler(folder, capsys) -> None:
     assert main(["segment", str(folder), "-o", "unused", "--executor", "dask"]) == 2
     assert "--scheduler" in capsys.readouterr().err
+
+
+def test_a_batch_writes_a_row_per_tooth(first) -> None:
+    out, rows = first
+    with open(out / TEETH_CSV, newline="") as fh:
+        teeth = list(csv.DictReader(fh))
+    for row in rows:
+        stem = row.path.stem
+        doc = json.loads((out / f"{stem}.json").read_text())
+        assert sorted(r["fdi"] for r in teeth if r["scan"] == stem) == sorted(doc["measurements"]["teeth"])
+        assert all(float(r["mesiodistal_mm"]) == doc["measurements"]["teeth"][r["fdi"]]["mesiodistal_mm"]
+                   for r in teeth if r["scan"] == stem)
+    assert (out / BOLTON_CSV).read_text().splitlines()[1:] == []  # no patient has both jaws here

@@ -39,6 +39,7 @@ def f(tmp_path_factory) -> dict[str, Path]:
     trimesh.creation.icosphere(subdivisions=4, radius=20.0).export(files["sphere"])
     files["stl"] = d / "plain.stl"
     arch.mesh.to_trimesh().export(files["stl"])
+    files["two_jaws"] = write_ply(d / "two_jaws.ply", arch.mesh, np.where(arch.labels == 11, 41, arch.labels))
 
     def model(name: str, edit: Callable[[Path], None]) -> None:
         files[name] = d / name
@@ -119,6 +120,9 @@ CASES = [
     # orient
     ("orient: tiny mesh", ["orient", "{tiny}"], "{tiny}: only 20 faces"),
     ("orient: sphere", ["orient", "{sphere}"], "{sphere}: no dental arch"),
+    ("measure: no labels", ["measure", "{stl}", "-o", "{out}/m"], "{stl}: no tooth labels"),
+    ("measure: no such file", ["measure", "{missing}", "-o", "{out}/m"], "{missing}: no such file"),
+    ("measure: two jaws in the labels", ["measure", "{two_jaws}", "-o", "{out}/m"], "{two_jaws}: its labels mix"),
     ("orient: no such file", ["orient", "{missing}"], "{missing}: no such file"),
     ("orient: bad --jaw", ["orient", "{arch}", "--jaw", "middle"], "'middle'"),
     # segment
@@ -149,7 +153,7 @@ CASES = [
     ("review: OUT missing", ["review"], "OUT"),
 ]
 
-SUBCOMMANDS = ("demo", "synth", "evaluate", "train", "features", "orient", "segment", "review")
+SUBCOMMANDS = ("demo", "synth", "evaluate", "train", "features", "orient", "segment", "measure", "review")
 
 
 def test_table_covers_every_subcommand() -> None:

@@ -1,4 +1,4 @@
-"""Mesh-level training augmentations (issue [generalise]): trimmed gingiva, re-simplified density."""
+"""Mesh-level training augmentations: trimmed gingiva, re-simplified density."""
 
 from __future__ import annotations
 

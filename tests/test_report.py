@@ -41,6 +41,8 @@ def test_segment_report_is_one_page_with_everything(segmented: Path) -> None:
     index = (segmented / "index.html").read_text()
     assert 'href="P5_upper_report.html"' in index and 'href="P5_lower_report.html"' in index
     assert "Bolton analysis: P5" in index
+    bolton = (segmented / "bolton.csv").read_text().splitlines()
+    assert [r.split(",")[:2] for r in bolton[1:]] == [["P5", "anterior"], ["P5", "overall"]]
     rows = (segmented / "teeth.csv").read_text().splitlines()
     assert len(rows) == 1 + sum(len(json.loads((segmented / f"P5_{j}.json").read_text())["measurements"]["teeth"])
                                 for j in ("upper", "lower"))

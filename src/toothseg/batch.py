@@ -37,7 +37,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .errors import InputError
-from .io import READ_FORMATS, atomic_path
+from .io import READ_FORMATS, atomic_path, write_text_atomic
 from .pipeline import Segmenter, segment_file
 from .threads import limit_threads, threads_per_worker
 
@@ -143,7 +143,7 @@ def write_measurement_tables(out: str | Path, docs: list[dict], index: bool = Fa
     (a row per patient with both jaws: :func:`toothseg.measure.bolton` of their widths) from the scans'
     JSON documents ``docs`` (each with ``file`` (its output path relative to OUT, without suffix), ``jaw``,
     ``id_patient`` and ``measurements``); with ``index``, also ``OUT/index.html``
-    (:func:`toothseg.report.write_index`, each doc's ``report`` page linked). Returns the files written."""
+    (:func:`toothseg.report.index_html`, each doc's ``report`` page linked). Returns the files written."""
     from .measure import bolton_by_patient
 
     out = Path(out)
@@ -156,12 +156,12 @@ def write_measurement_tables(out: str | Path, docs: list[dict], index: bool = Fa
     written = [_write_csv(out / TEETH_CSV, ("scan", "jaw", "fdi", *lengths), teeth),
                _write_csv(out / BOLTON_CSV, _BOLTON_COLUMNS, ratios)]
     if index:
-        from .report import INDEX, write_index
+        from .report import INDEX, index_html
 
         entries = [{"stem": d["file"], "report": d["report"], "jaw": d["jaw"], "teeth": list(d["measurements"]["teeth"]),
                     "needs_review": d.get("needs_review", False),
                     "discrepancy_mm": d["measurements"]["arch"]["discrepancy_mm"]} for d in docs if d.get("report")]
-        written.append(write_index(out / INDEX, entries, pairs))
+        written.append(_write_if_changed(out / INDEX, index_html(entries, pairs)))
     return written
 
 
@@ -170,11 +170,20 @@ _BOLTON_COLUMNS = ("patient", "ratio", "ratio_percent", "norm_percent", "norm_sd
 
 
 def _write_csv(path: Path, columns: Sequence[str], rows: list[dict]) -> Path:
-    """``rows`` under ``columns``, atomically."""
-    with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, columns)
-        w.writeheader()
-        w.writerows(rows)
+    """``rows`` under ``columns``, atomically; a file that already says so is left as it is."""
+    import io
+
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, columns)
+    w.writeheader()
+    w.writerows(rows)
+    return _write_if_changed(path, text.getvalue())
+
+
+def _write_if_changed(path: Path, text: str) -> Path:
+    """``text`` to ``path`` atomically, unless the file holds it already (a resumed run changes nothing)."""
+    if not (path.is_file() and path.read_bytes() == text.encode("utf-8")):
+        write_text_atomic(path, text)
     return path
 
 
@@ -349,7 +358,9 @@ def run_batch(
     path, e.g. ``OUT/summary.csv``) finished scans are skipped (see the module's notes on resume)
     and the summary is kept up to date. ``on_row`` is called with each row as it arrives.
     ``options`` are further keyword arguments of :func:`toothseg.pipeline.segment_file`
-    (``render=True``). A bad model raises :class:`~toothseg.errors.InputError` before any scan.
+    (``render=True``). A run of a folder, of several scans or with ``report`` also writes
+    :func:`write_measurement_tables` (and with ``report`` the index page). A bad model raises
+    :class:`~toothseg.errors.InputError` before any scan.
     """
     if workers < 1:
         raise InputError("--workers must be at least 1")
@@ -445,6 +456,7 @@ def run_batch(
         if summary is not None:
             write_summary(summary, rows)
     done = [result[i] for i in range(len(scans))]
-    if any(r.status in _DONE for r in done):
-        write_measurement_tables(out, _result_docs(out, done), index=bool(options.get("report")))
+    report = bool(options.get("report"))
+    if (summary is not None or len(scans) > 1 or report) and any(r.status in _DONE for r in done):
+        write_measurement_tables(out, _result_docs(out, done), index=report)
     return done

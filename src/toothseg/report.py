@@ -21,7 +21,7 @@ from .measure import ARCH_CURVE, BOLTON_NORMS, WIDTH_NORMS
 from .mesh import Mesh
 from .render import views_png
 
-__all__ = ["UNCERTAIN", "REPORT_SUFFIX", "INDEX", "report_html", "write_report", "index_html", "write_index"]
+__all__ = ["UNCERTAIN", "REPORT_SUFFIX", "INDEX", "report_html", "write_report", "index_html"]
 
 #: a tooth whose number's posterior is below this is drawn as uncertain in the odontogram
 UNCERTAIN = 0.8
@@ -178,9 +178,3 @@ def index_html(entries: list[dict], bolton: dict[str, dict] | None = None) -> st
     for patient, b in sorted((bolton or {}).items()):
         body += [f"<h2>Bolton analysis: {html.escape(patient)}</h2>", _bolton_table(b)]
     return _page("toothseg reports", "\n".join(body))
-
-
-def write_index(path: str | Path, entries: list[dict], bolton: dict[str, dict] | None = None) -> Path:
-    """:func:`index_html` written atomically to ``path``; returns the path."""
-    write_text_atomic(path, index_html(entries, bolton))
-    return Path(path)
