@@ -23,7 +23,7 @@ network:
     nice .venv/bin/python benchmarks/crowns.py --runs /work/cache/numbering-valtest.pkl \\
         [--crowns MODEL_DIR] [--arch DIR_OR_JSON] [--tables gt numbering extraction third partial] [--sweep]
         [--review [--save-review JSON] [--plot PNG] [--dump PKL]]
-    nice .venv/bin/python benchmarks/crowns.py --from-dump PKL [--save-review JSON] [--plot PNG]
+    nice .venv/bin/python benchmarks/crowns.py --from-dump PKL [--by source] [--save-review JSON] [--plot PNG]
 """
 
 from __future__ import annotations
@@ -250,18 +250,20 @@ def score_all(cases: list[Case], model: ArchModel, crowns, temps: tuple[float, .
     return {"cases": [(c.name, c.split, c.kind, patient(c)) for c in cases], "runs": runs}
 
 
-def review(scored: dict, folds: int, save: Path | None, plot: Path | None) -> None:
+def review(scored: dict, folds: int, save: Path | None, plot: Path | None, by: str = "patient") -> None:
     """Per-tooth calibration (the chain model's temperature) and the review model
     (:class:`toothseg.doubt.ReviewModel`) on :func:`score_all`'s cases, both cross-fitted over
     their patients: each fold's temperature and review model (whose threshold comes from its own
     inner folds) fitted on the other folds and read on it. With ``save``, the review model fitted
     on every case (at the temperature chosen on every case) is written there; with ``plot``, the
-    reliability diagrams."""
+    reliability diagrams. ``by="source"``: the folds, outer and inner, are the sources instead (each
+    held out in turn, as a user's scanner is in none of them), with the rates per held-out source."""
     runs = scored["runs"]
     temps = tuple(sorted(runs))
     names, splits, kinds_, patients = (np.array(v) for v in zip(*scored["cases"]))
     n_cases = len(names)
-    groups = patients
+    groups = patients if by == "patient" else np.array([p.split("/")[0] for p in patients])
+    folds = folds if by == "patient" else len(set(groups))
     fold = group_folds(groups, folds)
     print("| temperature | per-tooth NLL, all cases | teeth identified | whole | extraction | partial |\n"
           "|---|---|---|---|---|---|")
@@ -284,7 +286,7 @@ def review(scored: dict, folds: int, save: Path | None, plot: Path | None) -> No
         p_err[test], flag[test] = rm.predict_proba(x[test]), rm.predict(x[test])
         for i in np.flatnonzero(test):
             rows[i], chosen[i] = runs[t][i], t
-    print(f"\ncross-fitted ({folds} folds over {len(set(groups))} patients): temperatures chosen "
+    print(f"\ncross-fitted ({folds} folds over {len(set(groups))} {by}s): temperatures chosen "
           f"{sorted(set(chosen.tolist()))}, per-tooth NLL {_nll(rows):.4f} (temperature 1: {_nll(runs[1.0]):.4f})")
     err = np.array([r["error"] for r in rows])
     x = np.stack([r["signals"] for r in rows])
@@ -294,6 +296,8 @@ def review(scored: dict, folds: int, save: Path | None, plot: Path | None) -> No
     kinds = {"all": np.ones(n_cases, bool)} | {k: np.array([kd.split()[0] == k for kd in kinds_])
                                                for k in ("whole", "extraction", "partial")}
     kinds |= {s: splits == s for s in ("val", "test")}
+    if by == "source":
+        kinds |= {f"held-out {g}": groups == g for g in sorted(set(groups))}
     for name, m in kinds.items():
         print(f"| {name}, review model (cross-fitted) | {m.sum()} | {err[m].sum()} | {_rates(flag[m], err[m])} |")
         print(f"| {name}, chain posterior < 0.995 (before) | {m.sum()} | {e1[m].sum()} | {_rates(base[m], e1[m])} |")
@@ -356,6 +360,8 @@ def main() -> None:
                          "of the val + test scans and their simulated extraction and partial cases")
     ap.add_argument("--temperatures", type=float, nargs="+", default=[1.0, 2.0, 3.0, 5.0])
     ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--by", choices=("patient", "source"), default="patient",
+                    help="--review's folds: over patients (default) or each source held out in turn")
     ap.add_argument("--save-review", type=Path, default=None, help="with --review: write the review model (JSON)")
     ap.add_argument("--plot", type=Path, default=None, help="with --review: the reliability diagrams (PNG)")
     ap.add_argument("--dump", type=Path, default=None, help="with --review: every case's scores (pickle)")
@@ -364,7 +370,7 @@ def main() -> None:
     numbering._PARTIAL_TURNS = numbering._PARTIAL_TURNS if args.partial_turns is None else args.partial_turns
     numbering._PARTIAL_PRIOR = numbering._PARTIAL_PRIOR if args.partial_prior is None else args.partial_prior
     if args.from_dump is not None:
-        review(pickle.loads(args.from_dump.read_bytes()), args.folds, args.save_review, args.plot)
+        review(pickle.loads(args.from_dump.read_bytes()), args.folds, args.save_review, args.plot, args.by)
         return
     if args.runs is None:
         ap.error("--runs is needed (or --from-dump)")
@@ -391,7 +397,7 @@ def main() -> None:
         scored = score_all(every, arch, cached, tuple(sorted(set(args.temperatures) | {1.0})))
         if args.dump is not None:
             args.dump.write_bytes(pickle.dumps(scored))
-        review(scored, args.folds, args.save_review, args.plot)
+        review(scored, args.folds, args.save_review, args.plot, args.by)
         return
     if "gt" in args.tables:
         table_gt(cases, crowns)

@@ -124,7 +124,8 @@ class ReviewModel:
     ----------
     l2 : ridge penalty of the logistic regression (on standardised signals).
     false_alarms : the largest share of scans without an error that the threshold may flag.
-    folds : folds (over ``groups``, e.g. patients) of the cross-fitting that chooses the threshold.
+    folds : folds (over ``groups``, e.g. patients or sources; at most one per group) of the
+        cross-fitting that chooses the threshold.
     """
 
     def __init__(self, l2: float = 1.0, false_alarms: float = 0.10, folds: int = 5) -> None:
@@ -139,9 +140,10 @@ class ReviewModel:
         out-of-fold probabilities of the cross-fitting over ``groups`` (default: each scan its own)."""
         x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=bool)
         groups = np.arange(len(y)) if groups is None else np.asarray(groups)
-        fold = group_folds(groups, self.folds)
+        k = min(self.folds, len(np.unique(groups)))  # fewer groups (e.g. sources): each held out in turn
+        fold = group_folds(groups, k)
         oof = np.zeros(len(y))
-        for f in range(self.folds):
+        for f in range(k):
             test = fold == f
             oof[test] = self._proba(_fit_logistic(x[~test], y[~test], self.l2), x[test])
         self.threshold_ = self.choose_threshold(oof, y)

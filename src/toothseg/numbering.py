@@ -47,9 +47,12 @@ from .teeth import arch_order, arch_parameter, segment_instances
 __all__ = [
     "ARCH_FILE", "ABSENCE_FLOOR", "load_arch_model", "fit_arch_model", "number_teeth", "N_POS", "POS_TYPE",
     "position_fdi", "fdi_position", "TeethDescriptors",
-    "arch_parameter", "describe_teeth", "Numbering", "ArchModel",
+    "arch_parameter", "describe_teeth", "Numbering", "ArchModel", "WEIGHTS",
 ]
 
+#: the chain model's weights of its cues (:class:`ArchModel`), fitted by :class:`toothseg.fusion.WeightFit`
+WEIGHTS = ("type_weight", "crown_weight", "size_weight", "place_weight", "gap_weight", "presence_weight",
+           "end_weight", "jaw_weight")
 #: the chain model's file in a model directory (beside the networks, :mod:`toothseg.nets.predict`)
 ARCH_FILE = "arch.json"
 N_POS = 16
@@ -230,6 +233,11 @@ class ArchModel:
         after the last instance (0: a scan may stop anywhere, as a partial arch does).
     type_weight : weight of the type network's log-probabilities against the geometric terms.
     crown_weight : weight of the crown network's log-probabilities (:mod:`toothseg.crowns`).
+    size_weight, place_weight : weights of an instance's size density and of its place along the
+        arch (the x prior of its position).
+    gap_weight : weight of the offset density between consecutive instances (the gaps' geometry).
+    presence_weight : weight of the presence prior (the cost of the positions skipped as missing).
+    jaw_weight : weight of the geometric jaw prior's log-odds.
     shrink : pseudo-count pulling each learned covariance toward its pooled (or composed) prior.
     p_min : floor of the pooled type probabilities.
     shift_sd : the least prior spread (mm) of the arch's shift in x (the frame's x = 0 off the midline).
@@ -242,7 +250,9 @@ class ArchModel:
 
     def __init__(self, outlier: float = 0.02, repeat: float = np.log(1e-3), end_weight: float = 0.5,
                  type_weight: float = 1.0, crown_weight: float = 2.0, shrink: float = 5.0, p_min: float = 1e-4, shift_sd: float = 3.0,
-                 absence_floor: Sequence[float] = ABSENCE_FLOOR, temperature: float = 1.0) -> None:
+                 absence_floor: Sequence[float] = ABSENCE_FLOOR, temperature: float = 1.0, size_weight: float = 1.0,
+                 place_weight: float = 1.0, gap_weight: float = 1.0, presence_weight: float = 1.0,
+                 jaw_weight: float = 1.0) -> None:
         self.outlier = outlier
         self.repeat = repeat
         self.end_weight = end_weight
@@ -253,6 +263,11 @@ class ArchModel:
         self.shift_sd = shift_sd
         self.absence_floor = tuple(float(f) for f in absence_floor)
         self.temperature = temperature
+        self.size_weight = size_weight
+        self.place_weight = place_weight
+        self.gap_weight = gap_weight
+        self.presence_weight = presence_weight
+        self.jaw_weight = jaw_weight
         self.stats_: dict[str, dict[str, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ learning
@@ -362,7 +377,7 @@ class ArchModel:
         mu = scale[:, None, None] * st["x_mean"][None, None] + shift[:, None, None]
         lx = -0.5 * ((d.centroid[None, :, :1] - mu) ** 2 / st["x_var"] + np.log(2 * np.pi * st["x_var"]))
         lx = _robust(lx, self.outlier, np.log(1.0 / 60.0))
-        return d.weight[None, :, None] * (lt + ls)[None] + d.weight[None, :, None] * lx
+        return d.weight[None, :, None] * (lt + self.size_weight * ls)[None] + d.weight[None, :, None] * self.place_weight * lx
 
     def _transitions(self, d: TeethDescriptors, st: dict[str, np.ndarray]) -> np.ndarray:
         """(K−1, 16, 16) log-cost of consecutive instances at positions (s, t): the offset density
@@ -380,7 +395,7 @@ class ArchModel:
         lo = _gauss_logpdf(off, st["offset_mean"][None], st["offset_cov"][None])
         lo = _robust(lo, self.outlier, np.log(1.0 / 1600.0))
         w = np.minimum(d.weight[1:], d.weight[:-1])[:, None, None]
-        out = np.where(t_idx > s_idx, w * lo + missing, -np.inf)
+        out = np.where(t_idx > s_idx, self.gap_weight * w * lo + self.presence_weight * missing, -np.inf)
         diag = np.arange(N_POS)
         near = _gauss_logpdf(off[:, 0, 0], np.zeros(2), _REPEAT_MM ** 2 * np.eye(2))  # two pieces lie close
         out[:, diag, diag] = self.repeat + _robust(near, self.outlier, np.log(1.0 / 1600.0))[:, None]
@@ -389,7 +404,7 @@ class ArchModel:
     def _ends(self, st: dict[str, np.ndarray], partial: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(16,) log-prior of the first and of the last position: the positions outside absent
         (free on a ``partial`` arch: they were not scanned)."""
-        lq = np.log1p(-st["present"]) * (0.0 if partial else self.end_weight)
+        lq = np.log1p(-st["present"]) * (0.0 if partial else self.end_weight * self.presence_weight)
         cum = np.r_[0.0, np.cumsum(lq)]
         return cum[:-1], cum[-1] - cum[1:]
 
@@ -476,7 +491,7 @@ class ArchModel:
         jaws = (jaw,) if jaw is not None else JAWS
         pu = 0.5 if jaw_prior is None else float(np.clip(jaw_prior, 1e-6, 1 - 1e-6))
         res = {j: self._score(d, j) for j in jaws}
-        log_post = {j: res[j][3] + np.log(pu if j == "upper" else 1 - pu) for j in jaws}
+        log_post = {j: res[j][3] + self.jaw_weight * np.log(pu if j == "upper" else 1 - pu) for j in jaws}
         norm = logsumexp(list(log_post.values()))
         best = max(jaws, key=lambda j: log_post[j])
         path, vit, post, log_z = res[best]
@@ -494,7 +509,7 @@ class ArchModel:
                 "type_weight": self.type_weight, "crown_weight": self.crown_weight, "shrink": self.shrink,
                 "p_min": self.p_min, "shift_sd": self.shift_sd,
                 "absence_floor": list(self.absence_floor),
-                "temperature": self.temperature}
+                "temperature": self.temperature} | {k: getattr(self, k) for k in WEIGHTS}
 
     def save(self, path: str | Path) -> Path:
         """Write parameters and learned statistics as JSON."""
