@@ -3,7 +3,8 @@
 The cases are those of ``benchmarks/crowns.py`` (the recorded val + test runs of ``benchmarks/numbering.py
 --cache RUNS.pkl``: whole scans, simulated extraction cases of the 4s and of the 5s, partial arches), each
 read once by the crown network. For every source in turn the weights are fitted on the cases of the other
-sources (:class:`toothseg.fusion.WeightFit`) and read on its own: teeth identified per kind of case with the
+sources (:class:`toothseg.fusion.WeightFit`; on the whole scans and the extraction cases unless
+``--fit-kinds`` says otherwise) and read on its own: teeth identified per kind of case with the
 hand-set weights and with the fitted ones, and the mean log-likelihood of the truth. Then the weights are
 fitted on every case; ``--save DIR`` writes that chain model (the statistics of ``--arch``) as ``DIR/arch.json``.
 
@@ -69,13 +70,16 @@ def main() -> None:
     ap.add_argument("--crowns", type=Path, default=None, help="model directory of the crown network")
     ap.add_argument("--save", type=Path, default=None, help="write the chain model fitted on every case here")
     ap.add_argument("--limit", type=int, default=None, help="the first N recorded scans only (a quick look)")
-    ap.add_argument("--max-evals", type=int, default=400)
+    ap.add_argument("--max-evals", type=int, default=120)
+    ap.add_argument("--fit-kinds", nargs="+", default=["whole", "extraction"],
+                    help="the kinds of case the weights are fitted on (all are scored); partial arches cost 6× a whole one")
     a = ap.parse_args()
     runs = pickle.loads(a.runs.read_bytes())[:a.limit]
     base = load_arch_model(a.arch)
     crowns = CachedCrowns(load_crown_model(a.crowns, inference=True))
     cases = all_cases(runs)
     fits = [fit_case(c, crowns) for c in track(cases, description=f"reading {len(cases)} cases", transient=True)]
+    fitted_on = [f for f, c in zip(fits, cases) if c.kind.split()[0] in a.fit_kinds]
     t0 = time.perf_counter()
     hand = float(np.mean([case_log_likelihood(base, f) for f in fits]))
     print(f"{len(cases)} cases of {len(runs)} scans; one evaluation of the likelihood {time.perf_counter() - t0:.1f} s")
@@ -85,7 +89,9 @@ def main() -> None:
     print("| held-out source | kind | hand-set weights | fitted on the other sources | log-lik. hand / fitted |")
     print("|---|---|---|---|---|")
     for src in sorted({c.source for c in cases}):
-        train = [f for f in fits if f.group != src]
+        train = [f for f in fitted_on if f.group != src]
+        if not train:
+            continue
         test_cases = [c for c in cases if c.source == src]
         test_fits = [f for f in fits if f.group == src]
         fitted = WeightFit(max_evals=a.max_evals).fit(base, train)
@@ -97,8 +103,8 @@ def main() -> None:
             print(f"| {src} | {kind} | {_cell(before[kind])} | {_cell(after[kind])} | {lls if kind == 'all' else ''} |")
         print(f"| {src} | weights | | {', '.join(f'{n} {w:.2f}' for n, w in fitted.weights_.items())} | |")
 
-    fitted = WeightFit(max_evals=a.max_evals).fit(base, fits)
-    print(f"\nfitted on every case ({len(fitted.history_)} evaluations): "
+    fitted = WeightFit(max_evals=a.max_evals).fit(base, fitted_on)
+    print(f"\nfitted on every case of the kinds {', '.join(a.fit_kinds)} ({len(fitted.history_)} evaluations): "
           f"{', '.join(f'{n} {w:.3f}' for n, w in fitted.weights_.items())}")
     if a.save is not None:
         a.save.mkdir(parents=True, exist_ok=True)

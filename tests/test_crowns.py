@@ -127,10 +127,10 @@ class _SaysMolar:
         return out
 
 
-def test_missed_crown_recovered_or_flagged():
+def test_missed_crown_recovered():
     """A tooth the label optimisation left gingiva, its faces 0.3 likely tooth: a candidate; made a
-    tooth (of the network's type) when the crown network is sure, counted unresolved when unsure,
-    left alone when it says gingiva."""
+    tooth (of the network's type) when the crown network is sure, left alone when it is unsure or
+    says gingiva."""
     a = make_arch("upper", n_faces=6000, seed=4, third_molars=True)
     types = np.where(a.labels > 0, a.labels % 10, 0)
     lost = a.labels == 28
@@ -139,9 +139,7 @@ def test_missed_crown_recovered_or_flagged():
     p_tooth[lost] = 0.3
     cand = crown_candidates(a.mesh, types, p_tooth)
     assert cand.max() == 1 and np.all(cand[lost] == 1) and not cand[~lost].any()
-    sure, n = recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth)
-    assert n == 0 and np.all(sure[lost] == 8) and np.array_equal(sure[~lost], types[~lost])
-    unsure, n = recover_crowns(_SaysMolar(0.3), a.mesh, types, p_tooth)
-    assert n == 1 and np.array_equal(unsure, types)
-    gum, n = recover_crowns(_SaysMolar(0.05), a.mesh, types, p_tooth)
-    assert n == 0 and np.array_equal(gum, types)
+    sure = recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth)
+    assert np.all(sure[lost] == 8) and np.array_equal(sure[~lost], types[~lost])
+    for unsure in (0.3, 0.05):
+        assert np.array_equal(recover_crowns(_SaysMolar(unsure), a.mesh, types, p_tooth), types)

@@ -112,7 +112,7 @@ def test_demo_writes_everything(tmp_path: Path) -> None:
 
     paths, scores = run_demo(tmp_path, n_faces=8000, seed=1)
     assert all(p.is_file() and p.stat().st_size > 0 for p in paths)
-    assert {p.suffix for p in paths} == {".ply", ".json", ".png"}
+    assert {p.suffix for p in paths} == {".ply", ".json", ".png", ".html"}  # the report page too
     # area accuracy (Eq. 12) 0.9919 on this 8,000-face arch (seed 1) with the bundled model when this
     # floor was set (the 30k-face `make demo`: 0.9955); 0.97 leaves margin for platform noise
     assert scores["accuracy"] >= 0.97

@@ -410,13 +410,12 @@ def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_pro
 
 
 def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray,
-                   accept: float = 0.5, doubt: float = 0.2) -> tuple[np.ndarray, int]:
+                   accept: float = 0.5) -> np.ndarray:
     """The type labelling with the :func:`crown_candidates` that the crown network reads as a
-    crown (P(crown) ≥ ``accept``) made teeth of its most likely type, and the number of candidates
-    left unresolved (``doubt`` ≤ P(crown) < ``accept``): they flag the scan."""
+    crown (P(crown) ≥ ``accept``) made teeth of its most likely type; the others stay gingiva."""
     cand = crown_candidates(mesh, types, p_tooth)
     if not cand.any():
-        return types, 0
+        return types
     inst = tooth_instances(mesh, types)
     k = int(inst.max())
     lab = np.where(cand > 0, cand + k, inst)
@@ -430,4 +429,4 @@ def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_toot
     for i, pc, bt in zip(ids[new], p_crown, by_type):
         if pc >= accept:
             out[lab == i] = int(bt.argmax()) + 1
-    return out, int(np.sum((p_crown >= doubt) & (p_crown < accept)))
+    return out

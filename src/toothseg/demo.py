@@ -1,8 +1,8 @@
 """``toothseg demo``: segment a synthetic arch end to end and show the result.
 
 A procedural upper arch is written as a plain scan (``demo_out/demo_upper_scan.ply``, no labels),
-segmented by the bundled model like any user's file (``demo_upper_scan.ply`` + ``.json`` in
-``demo_out/segmented/``), pictured (``demo_upper_segmented.png``, beside the ground truth's
+segmented by the bundled model like any user's file (``demo_upper_scan.ply`` + ``.json`` and the
+report page with its measurements, ``demo_upper_scan_report.html``, in ``demo_out/segmented/``), pictured (``demo_upper_segmented.png``, beside the ground truth's
 ``demo_upper_truth.png``) and scored against the generator's exact labels.
 """
 
@@ -25,7 +25,7 @@ def run_demo(out_dir: Path, n_faces: int = 30000, seed: int = 0) -> tuple[list[P
     out.mkdir(parents=True, exist_ok=True)  # an --out that cannot be a folder fails before the work
     arch = make_arch("upper", n_faces=n_faces, seed=seed)
     scan = write_ply(out / "demo_upper_scan.ply", arch.mesh)
-    seg, written = segment_file(scan, out / "segmented", Segmenter())
+    seg, written = segment_file(scan, out / "segmented", Segmenter(), report=True)
     scores = evaluate(arch.mesh, seg.labels, arch.labels)
     title = f"toothseg on a synthetic upper arch ({arch.mesh.n_faces} faces): {scores['accuracy']:.1%} area accuracy"
     pictures = [

@@ -34,7 +34,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.special import logsumexp
 
 from .errors import reading
 from .fdi import JAWS, Jaw, fdi_from, jaw_of, left_sign
@@ -164,6 +163,19 @@ def describe_teeth(mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray | None =
         if len(ids) <= _PARTIAL_MAX_TEETH:  # a partial arch's chain may run either way
             rev = crowns.predict_proba(mesh, inst, ids, cent, -tangents)
     return TeethDescriptors(ids, cent, size, tp, np.minimum(1.0, area[ids] / med), crown, rev)
+
+
+def logsumexp(a, axis: int | None = None, keepdims: bool = False) -> np.ndarray | float:
+    """log Σ exp(a) over ``axis`` (all: None), stable; −inf where every term is −inf. What
+    :func:`scipy.special.logsumexp` gives, without its per-call overhead (the chain calls it per step)."""
+    a = np.asarray(a, dtype=np.float64)
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    if not keepdims:
+        out = np.squeeze(out, axis=axis) if axis is not None else out.reshape(())
+    return out if out.ndim else float(out)
 
 
 def _gauss_logpdf(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:

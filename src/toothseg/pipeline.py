@@ -46,9 +46,8 @@ class Segmentation:
     (:class:`toothseg.numbering.ArchModel`): ``jaw_probability``, ``tooth_confidence`` (FDI → the
     posterior of its number), ``scan_confidence`` (the probability of the whole numbering, jaw
     included); from :class:`toothseg.doubt.ReviewModel`: ``doubt``, the probability that some tooth
-    is misnumbered, and ``needs_review`` (that doubt over the review model's threshold, or a region
-    shaped like a crown that the crown network could not resolve: :func:`toothseg.crowns.recover_crowns`),
-    and the ``doubt_signals`` it read (:func:`toothseg.doubt.scan_signals`).
+    is misnumbered, and ``needs_review`` (that doubt over the review model's threshold), and the
+    ``doubt_signals`` it read (:func:`toothseg.doubt.scan_signals`).
     """
 
     labels: np.ndarray
@@ -220,10 +219,10 @@ class Segmenter:
         p9 = np.concatenate([np.zeros((small.n_faces, 1)), p_type], axis=1)
         p9[~teeth] = np.eye(9)[0]
         types = LabelOptimizer(lam=self.lam_types).fit_predict(small, p9, free=teeth)
-        crowns, unresolved = self._crowns(), 0
+        crowns = self._crowns()
         if crowns is not None:  # regions left gingiva that are shaped like a crown
             step("crowns")
-            types, unresolved = recover_crowns(crowns, small, types, p_teeth[:, 1])
+            types = recover_crowns(crowns, small, types, p_teeth[:, 1])
 
         step("numbering")
         num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given, crowns=crowns)
@@ -249,7 +248,7 @@ class Segmenter:
         timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
         return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings, notes,
                             jaw_probability=num.p_jaw, scan_confidence=num.confidence, doubt=doubt,
-                            needs_review=doubt > review.threshold_ or unresolved > 0,
+                            needs_review=doubt > review.threshold_,
                             doubt_signals=signals,
                             tooth_confidence=num.per_fdi())
 
