@@ -75,7 +75,7 @@ def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cac
         train_variant(root, model, variant=variant, cache_dir=cache, epochs=budget["epochs"],
                       faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources,
                       augment=augment, feature_augment=feature_augment, resume=resume, coord=coord)
-        fit_arch_model(root, sources=sources).save(model / ARCH_FILE)
+        fit_arch_model(root, sources=sources, atypical="atypical" in augment, seed=seed).save(model / ARCH_FILE)
     if crowns is not None:
         for name in (CROWN_FILE, "crowns.json"):
             shutil.copy2(crowns / name, model / name)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from toothseg.nets.meshaug import MESH_AUGMENTATIONS, Resimplify, TrimGingiva, variant_rng
+from toothseg.nets.meshaug import MESH_AUGMENTATIONS, Atypical, Resimplify, TrimGingiva, variant_rng
 from toothseg.synth import make_arch
 
 
@@ -53,4 +53,16 @@ def test_variants_are_seeded_per_scan_and_transform(arch):
     assert not np.array_equal(a, variant_rng(0, "trim", "ios3d/002_upper.ply").random(3))
     assert not np.array_equal(a, variant_rng(0, "density", "ios3d/001_upper.ply").random(3))
     assert not np.array_equal(a, variant_rng(1, "trim", "ios3d/001_upper.ply").random(3))
-    assert set(MESH_AUGMENTATIONS) == {"trim", "density"}
+    assert set(MESH_AUGMENTATIONS) == {"trim", "density", "atypical"}
+
+
+def test_atypical_takes_out_teeth_and_keeps_the_faces(arch):
+    gone = []
+    for k in range(6):
+        mesh, labels = Atypical()(arch.mesh, arch.labels, variant_rng(0, "atypical", f"scan{k}"))
+        assert mesh.n_faces == arch.mesh.n_faces and (labels[arch.labels == 0] == 0).all()
+        gone.append(tuple(sorted(set(np.unique(arch.labels)) - set(np.unique(labels)))))
+        assert len(gone[-1]) in (1, 2)  # one tooth missing, or a pair extracted
+        if len(gone[-1]) == 2:
+            assert gone[-1][0] % 10 == gone[-1][1] % 10 in (4, 5)
+    assert len(set(gone)) > 2  # several kinds of case

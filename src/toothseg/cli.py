@@ -122,9 +122,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--sources", nargs="+", default=None, metavar="SOURCE",
                    help="train and select on these manifest sources only (default: all; the source-transfer "
                         "protocol leaves one out)")
-    t.add_argument("--augment", nargs="+", default=[], choices=["trim", "density"], metavar="NAME",
+    t.add_argument("--augment", nargs="+", default=[], choices=["trim", "density", "atypical"], metavar="NAME",
                    help="add a variant of every train scan with its features recomputed: trim (gingiva cut "
-                        "2-10 mm closer to the teeth), density (re-simplified to 0.5-1x its faces); default none")
+                        "2-10 mm closer to the teeth), density (re-simplified to 0.5-1x its faces), atypical (premolars "
+                        "extracted with the spaces closed, or a tooth missing); default none")
     t.add_argument("--no-feature-augment", action="store_true",
                    help="train without the feature-space augmentation (mirror, frame error, scale, noise): the ablation")
     t.add_argument("--no-coord", action="store_true",
@@ -413,7 +414,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             sources=args.sources, augment=args.augment, feature_augment=not args.no_feature_augment,
             coord=not args.no_coord,
         )
-    fit_arch_model(args.data, sources=args.sources).save(args.out / ARCH_FILE)  # the numbering's statistics, same scans
+    fit_arch_model(args.data, sources=args.sources, atypical="atypical" in args.augment, seed=args.seed).save(
+        args.out / ARCH_FILE)  # the numbering's statistics, same scans (and atypical variants)
     fit_crown_model(args.data, sources=args.sources, epochs=args.crown_epochs, seed=args.seed).save(
         args.out, meta={"training_command": command})  # the crown network, same scans
     print(args.out)

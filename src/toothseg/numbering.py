@@ -547,19 +547,27 @@ def load_arch_model(model: str | Path | None = None) -> ArchModel:
 
 
 def fit_arch_model(data: str | Path | Sequence[str | Path], split: str = "train",
-                   sources: list[str] | None = None) -> ArchModel:
+                   sources: list[str] | None = None, atypical: bool = False, seed: int = 0) -> ArchModel:
     """:meth:`ArchModel.fit` on the ground truth of one split of one or more data folders (shared
     data, reviewed folders: :class:`toothseg.data.SharedDataset`; each scan in its canonical frame,
-    :func:`toothseg.orient.canonical_frame`), optionally of some sources only."""
+    :func:`toothseg.orient.canonical_frame`), optionally of some sources only; with ``atypical``, each
+    scan's atypical variant too (:class:`toothseg.nets.meshaug.Atypical`: closed extraction spaces,
+    missing teeth), as the face networks see them with ``--augment atypical``."""
     from rich.progress import track
 
     from .data import SharedDataset
+    from .nets.meshaug import Atypical, variant_rng
     from .orient import canonical_frame
 
+    def scans(item):
+        yield canonical_frame(item.mesh).apply(item.mesh), item.labels
+        if atypical:
+            mesh, labels = Atypical()(item.mesh, np.asarray(item.labels, np.int64), variant_rng(seed, "atypical", item.name))
+            yield canonical_frame(mesh).apply(mesh), labels
+
     ds = SharedDataset(data, split=split, source=sources)
-    scans = ((canonical_frame(it.mesh).apply(it.mesh), it.labels)
-             for it in track(ds, description=f"arch model ({split})", total=len(ds), transient=True))
-    return ArchModel().fit(scans)
+    return ArchModel().fit(s for it in track(ds, description=f"arch model ({split})", total=len(ds), transient=True)
+                           for s in scans(it))
 
 
 def number_teeth(model: ArchModel, mesh: Mesh, type_labels: np.ndarray, type_probs: np.ndarray,

@@ -10,7 +10,10 @@ cached by content like any scan's, the normaliser is the originals'):
   gingival face within that Euclidean distance of the scan's open border dropped, then any piece
   left without a tooth), as labs and scanners that keep less gum give;
 - :class:`Resimplify` (``density``): the scan re-simplified to ``U(low, high)`` × its faces (uniform
-  quadric collapse, :class:`~toothseg.simplify.Simplifier`), labels by nearest face (Sec. 4.5).
+  quadric collapse, :class:`~toothseg.simplify.Simplifier`), labels by nearest face (Sec. 4.5);
+- :class:`Atypical` (``atypical``): an atypical dentition made of the scan
+  (:mod:`toothseg.synth.atypical`): both first or both second premolars extracted with the spaces
+  closed, or a lateral incisor, canine, first or second molar missing with its space kept.
 
 Each variant is drawn from its own generator, seeded by the seed, the transform and the scan's name,
 so it does not depend on the order or the set of scans.
@@ -25,10 +28,13 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..fdi import jaw_of
 from ..mesh import Mesh
+from ..orient import canonical_frame
 from ..simplify import Simplifier, backproject
+from ..synth.atypical import close_spaces, remove_crown
 
-__all__ = ["MeshTransform", "TrimGingiva", "Resimplify", "MESH_AUGMENTATIONS", "variant_rng"]
+__all__ = ["MeshTransform", "TrimGingiva", "Resimplify", "Atypical", "MESH_AUGMENTATIONS", "variant_rng"]
 
 
 class MeshTransform(Protocol):
@@ -71,7 +77,32 @@ class Resimplify:
         return small, (labels if small is mesh else backproject(mesh, small, labels))
 
 
-MESH_AUGMENTATIONS: dict[str, Callable[[], MeshTransform]] = {"trim": TrimGingiva, "density": Resimplify}
+class Atypical:
+    """One atypical dentition of the scan, in its canonical frame: with probability ``p_extraction`` both
+    first or both second premolars extracted and the spaces closed (:func:`~toothseg.synth.atypical.close_spaces`),
+    else one of its lateral incisors, canines, first or second molars missing with its space kept
+    (:func:`~toothseg.synth.atypical.remove_crown`); the scan as it is where it has none of them."""
+
+    def __init__(self, p_extraction: float = 0.5) -> None:
+        self.p_extraction = p_extraction
+
+    def __call__(self, mesh: Mesh, labels: np.ndarray, rng: np.random.Generator) -> tuple[Mesh, np.ndarray]:
+        jaw = jaw_of(labels)
+        canon = canonical_frame(mesh).apply(mesh)
+        if jaw is None:
+            return canon, labels
+        right, left = (1, 2) if jaw == "upper" else (4, 3)
+        present = set(np.unique(labels).tolist())
+        if rng.uniform() < self.p_extraction:
+            pairs = [(10 * right + t, 10 * left + t) for t in (4, 5) if {10 * right + t, 10 * left + t} <= present]
+            if pairs:
+                return close_spaces(canon, labels, pairs[rng.integers(len(pairs))])
+        single = [10 * q + t for q in (right, left) for t in (2, 3, 6, 7) if 10 * q + t in present]
+        return remove_crown(canon, labels, single[rng.integers(len(single))]) if single else (canon, labels)
+
+
+MESH_AUGMENTATIONS: dict[str, Callable[[], MeshTransform]] = {"trim": TrimGingiva, "density": Resimplify,
+                                                              "atypical": Atypical}
 """Name (``toothseg train --augment NAME``) → transform class (default parameters)."""
 
 
