@@ -369,8 +369,10 @@ def main() -> None:
     args = ap.parse_args()
     numbering._PARTIAL_TURNS = numbering._PARTIAL_TURNS if args.partial_turns is None else args.partial_turns
     numbering._PARTIAL_PRIOR = numbering._PARTIAL_PRIOR if args.partial_prior is None else args.partial_prior
-    if args.from_dump is not None:
-        review(pickle.loads(args.from_dump.read_bytes()), args.folds, args.save_review, args.plot, args.by)
+    if args.from_dump is not None:  # the temperatures asked for (and 1) of those scored
+        scored = pickle.loads(args.from_dump.read_bytes())
+        scored["runs"] = {t: r for t, r in scored["runs"].items() if t in set(args.temperatures) | {1.0}}
+        review(scored, args.folds, args.save_review, args.plot, args.by)
         return
     if args.runs is None:
         ap.error("--runs is needed (or --from-dump)")

@@ -4,7 +4,8 @@ The chain model's posterior (:class:`toothseg.numbering.Numbering`) counts its c
 independent and is overconfident, so one hand-set cut on it flags about half of the scans that
 hold an error. A scan's doubt is read instead from several signals of the numbering
 (:func:`scan_signals`): the chain's posterior, its weakest tooth and its jaw; how far the crown
-network (:mod:`toothseg.crowns`) and the pooled face types disagree with the numbers chosen;
+network (:mod:`toothseg.crowns`), the pooled face types and the teeth's widths disagree with the
+numbers chosen;
 teeth the crown network finds unlike a crown; fragments, repeated positions and gaps in the
 chain. :class:`ReviewModel` is a logistic regression over them, fitted on scans held out from
 every network's training (``benchmarks/crowns.py --review``: the val and test scans and the
@@ -35,7 +36,7 @@ REVIEW_FILE = "review.json"
 
 #: names of :func:`scan_signals`' entries, in order
 SIGNALS = ("numbering", "weakest_tooth", "jaw", "crown_doubt", "crown_disagreements", "type_doubt",
-           "type_disagreements", "not_a_crown", "fragments", "repeats", "gaps", "n_teeth")
+           "type_disagreements", "size_doubt", "not_a_crown", "fragments", "repeats", "gaps", "n_teeth")
 
 _EPS = 1e-9
 
@@ -50,8 +51,10 @@ def scan_signals(num: Numbering) -> np.ndarray:
     of its least sure tooth's and of the jaw's; the largest log-ratio of the crown network's best
     class to the chosen number's class, and the teeth where they differ (both directions of reading
     a crown counted, :class:`toothseg.numbering.TeethDescriptors`); the same for the pooled face
-    types; the largest "not a crown" probability; instances under half the median area, repeated
-    positions (one tooth in two pieces), positions skipped inside the chain; and the count of teeth."""
+    types; how much better some tooth's widths fit another number than its own
+    (:attr:`toothseg.numbering.Numbering.size_doubt`); the largest "not a crown" probability;
+    instances under half the median area, repeated positions (one tooth in two pieces), positions
+    skipped inside the chain; and the count of teeth."""
     d = num.evidence
     k = len(num.tooth_fdi)
     out = dict.fromkeys(SIGNALS, 0.0)
@@ -73,6 +76,7 @@ def scan_signals(num: Numbering) -> np.ndarray:
     chosen_t = tp[np.arange(k), tooth_type(num.tooth_fdi) - 1]
     out["type_doubt"] = float(np.max(np.log(tp.max(1) + _EPS) - np.log(chosen_t + _EPS)))
     out["type_disagreements"] = float(np.sum(chosen_t < tp.max(1)))
+    out["size_doubt"] = float(num.size_doubt)
     out["fragments"] = float(np.sum(d.weight < 0.5))
     pos = np.sort(fdi_position(num.jaw, num.tooth_fdi))
     out["repeats"] = float(np.sum(np.diff(pos) == 0))

@@ -215,7 +215,9 @@ class Numbering:
     ``p_jaw`` its probability, ``tooth_fdi`` / ``tooth_confidence`` per instance (arch order; the
     posterior of its number), ``confidence`` the probability of the whole numbering, ``ids`` the
     instances (arch order) and ``evidence`` what the model saw of them
-    (:class:`TeethDescriptors`, for :func:`toothseg.doubt.scan_signals`)."""
+    (:class:`TeethDescriptors`, for :func:`toothseg.doubt.scan_signals`); ``size_doubt`` the largest
+    log-ratio, over the instances, of the size density at the best position for its size to that at
+    the position chosen (a tooth whose widths fit another number better)."""
 
     labels: np.ndarray
     jaw: Jaw
@@ -225,6 +227,7 @@ class Numbering:
     confidence: float
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     evidence: TeethDescriptors | None = None
+    size_doubt: float = 0.0
 
     def per_fdi(self) -> dict[int, float]:
         """FDI number → confidence (the lowest, if two instances share the number)."""
@@ -376,6 +379,13 @@ class ArchModel:
         lp = -0.5 * (((a - 1.0) / sd_scale) ** 2 + (b / sd_b) ** 2)
         return a, b, lp - logsumexp(lp)
 
+    def size_logpdf(self, d: TeethDescriptors, st: dict[str, np.ndarray]) -> np.ndarray:
+        """(K, 16) log-density of each instance's size (breadths, height, √area) at each position
+        (the size mixture of the position's tooth type, made robust)."""
+        t = POS_TYPE
+        ls = _gauss_logpdf(d.size[:, None, None, :], st["size_mean"][t][None], st["size_cov"][t][None])
+        return _robust(logsumexp(ls + np.log(st["size_weight"][t])[None], axis=-1), self.outlier, np.log(1e-4))
+
     def _emissions(self, d: TeethDescriptors, st: dict[str, np.ndarray], jaw: Jaw, scale: np.ndarray,
                    shift: np.ndarray) -> np.ndarray:
         """(G, K, 16) log-likelihood of each instance at each position, per arch hypothesis: its
@@ -384,8 +394,7 @@ class ArchModel:
         lt = np.log(np.maximum(d.type_prob[:, t - 1], self.p_min)) * self.type_weight
         if d.crown_prob is not None:
             lt = lt + np.log(np.maximum(d.crown_prob[:, crown_class(position_fdi(jaw))], self.p_min)) * self.crown_weight
-        ls = _gauss_logpdf(d.size[:, None, None, :], st["size_mean"][t][None], st["size_cov"][t][None])
-        ls = _robust(logsumexp(ls + np.log(st["size_weight"][t])[None], axis=-1), self.outlier, np.log(1e-4))
+        ls = self.size_logpdf(d, st)
         mu = scale[:, None, None] * st["x_mean"][None, None] + shift[:, None, None]
         lx = -0.5 * ((d.centroid[None, :, :1] - mu) ** 2 / st["x_var"] + np.log(2 * np.pi * st["x_var"]))
         lx = _robust(lx, self.outlier, np.log(1.0 / 60.0))
@@ -512,8 +521,10 @@ class ArchModel:
         fdi = position_fdi(best)[path]
         lut = np.zeros(int(np.asarray(inst).max()) + 1, dtype=np.int64)
         lut[d.ids] = fdi
+        ls = self.size_logpdf(d, self.stats_[best])
+        size_doubt = float(np.max(ls.max(1) - ls[np.arange(len(d)), path]))
         return Numbering(lut[np.asarray(inst, dtype=np.int64)], best, p_jaw, fdi,
-                         np.clip(post[np.arange(len(d)), path] * p_jaw, 0.0, 1.0), conf, d.ids, d)
+                         np.clip(post[np.arange(len(d)), path] * p_jaw, 0.0, 1.0), conf, d.ids, d, size_doubt)
 
     # ------------------------------------------------------------------ storage
     def params(self) -> dict:
