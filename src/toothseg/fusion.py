@@ -7,7 +7,8 @@ next instance, the presence prior, the chain's ends, the geometric jaw prior), e
 the model gives to the true numbering of numbered cases (a conditional-likelihood fit, as a CRF is
 trained): per case, the log posterior of the true jaw plus, per instance, the log forward–backward
 marginal of its true position (:func:`case_log_likelihood`), with an L2 pull of the log-weights
-toward 0 (weight 1). The overall scale is learned with them, so a fitted model has temperature 1.
+toward the model's own (divided by its temperature). The overall scale is learned with them, so a
+fitted model has temperature 1.
 """
 
 from __future__ import annotations
@@ -69,12 +70,13 @@ class WeightFit:
     Parameters
     ----------
     names : the weights fitted; the others keep the model's values.
-    l2 : pull of each log-weight toward 0, per case (keeps a weight the cases say little about near 1).
+    l2 : pull of each log-weight toward its start, per case (keeps a weight the cases say little
+        about where the model had it).
     max_evals : the most likelihood evaluations (Powell's method over the log-weights).
     """
 
     names: tuple[str, ...] = WEIGHTS
-    l2: float = 0.01
+    l2: float = 0.05
     max_evals: int = 400
     weights_: dict[str, float] = field(default_factory=dict)
     history_: list[float] = field(default_factory=list)
@@ -84,12 +86,16 @@ class WeightFit:
         return float(np.mean([case_log_likelihood(model, c) for c in cases]))
 
     def fit(self, model: ArchModel, cases: list[FitCase]) -> "WeightFit":
-        """Maximise the mean :func:`case_log_likelihood` of ``cases`` over the log-weights."""
-        start = np.log([max(getattr(model, n), 1e-3) for n in self.names])
+        """Maximise the mean :func:`case_log_likelihood` of ``cases`` over the log-weights, from and
+        pulled toward ``model``'s weights divided by its temperature (the same model at temperature 1,
+        but for the arch prior and the repeat cost, which the temperature also divides)."""
+        untempered = ("jaw_weight", "end_weight")  # the jaw prior is not tempered; the ends' is a share
+        start = np.log([max(getattr(model, n) / (1.0 if n in untempered else model.temperature), 1e-3)
+                        for n in self.names])
 
         def loss(x: np.ndarray) -> float:
             value = -self.objective(with_weights(model, dict(zip(self.names, np.exp(x)))), cases)
-            value += self.l2 * float(np.sum(x ** 2))
+            value += self.l2 * float(np.sum((x - start) ** 2))
             self.history_.append(value)
             return value
 
