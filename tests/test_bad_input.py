@@ -19,6 +19,7 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from toothseg.batch import BOLTON_CSV, TEETH_CSV
 from toothseg.errors import DEBUG_HINT, InputError
 from toothseg.io import read_scan, write_mesh, write_ply
 from toothseg.mesh import Mesh
@@ -254,7 +255,7 @@ def test_no_traceback_no_changed_input_no_partial_output(cli_run) -> None:
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert all(p.read_bytes() == before[k] for k, p in paths.items())
-    expected = {f"{Path(k).stem}.{e}" for k in EXPECTED_REPAIR for e in ("ply", "json")}
+    expected = {f"{Path(k).stem}.{e}" for k in EXPECTED_REPAIR for e in ("ply", "json")} | {TEETH_CSV, BOLTON_CSV}
     assert {p.name for p in out.iterdir()} == expected  # nothing for a failed input, no .part files
 
 
