@@ -1,8 +1,9 @@
 """Orthodontic measurements of a labelled jaw: what a clinician reads off a segmented scan.
 
-Per tooth (:func:`measure_teeth`): the mesiodistal width (the crown's greatest extent along the arch
-at the tooth, parallel to the occlusal plane: the caliper measure between its contact points), the
-buccolingual width, the crown height, the crown's surface area, centroid and axis. Per jaw
+Per tooth (:func:`measure_teeth`): the mesiodistal width (the caliper measure between its contact
+points, parallel to the occlusal plane: the crown's extent along its own mesiodistal axis, taken as the
+direction within :data:`CALIPER_TURN_DEG` of the arch's at the tooth along which that extent is least,
+as a caliper closes on a tooth turned in the arch), the buccolingual width, the crown height, the crown's surface area, centroid and axis. Per jaw
 (:func:`measure_arch`): the arch perimeter through the contact points from the mesial surface of one
 first molar to the other's, the space the teeth between them need, the tooth-size–arch-length
 discrepancy of the space analysis (negative = crowding), intercanine and intermolar widths and the
@@ -17,7 +18,7 @@ the input's own coordinates. Only labels are read: a ground truth, a prediction 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import CubicSpline
