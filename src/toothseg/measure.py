@@ -136,9 +136,9 @@ class Measurements:
         return {t: m.mesiodistal_mm for t, m in self.teeth.items()}
 
 
-def _largest_piece(mesh: Mesh, faces: np.ndarray) -> np.ndarray:
-    """The faces of ``faces`` (indices) joined to their largest piece by area (stray labels left out)."""
-    sub, idx = mesh.submesh(np.isin(np.arange(mesh.n_faces), faces))
+def _largest_piece(mesh: Mesh, mask: np.ndarray) -> np.ndarray:
+    """The indices of the faces of ``mask`` (F,) joined to their largest piece by area (stray labels left out)."""
+    sub, idx = mesh.submesh(mask)
     comp = sub.face_components
     return idx[comp == np.argmax(np.bincount(comp, weights=sub.face_areas))]
 
@@ -171,7 +171,7 @@ def measure_teeth(mesh: Mesh, labels: np.ndarray, frame: Frame) -> dict[int, Too
     teeth = chain_order(np.unique(lab[lab > 0]))
     if not teeth:
         return {}
-    pieces = [_largest_piece(canon, np.flatnonzero(lab == t)) for t in teeth]
+    pieces = [_largest_piece(canon, lab == t) for t in teeth]
     a, c = canon.face_areas, canon.face_centroids
     cent = np.array([np.average(c[f], axis=0, weights=a[f]) for f in pieces])
     middle = cent[:, :2].mean(axis=0)
