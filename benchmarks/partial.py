@@ -58,6 +58,11 @@ def random_pose(mesh: Mesh, rng: np.random.Generator) -> Mesh:
     return mesh.transformed(m)
 
 
+def _area_agree(mesh: Mesh, a: np.ndarray, b: np.ndarray) -> float:
+    """Share of the area where two face masks agree."""
+    return float(mesh.face_areas[a == b].sum() / mesh.area)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--splits", nargs="+", default=["val", "test"])
@@ -65,16 +70,18 @@ def main() -> None:
     ap.add_argument("--margin", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-crowns", action="store_true", help="number without the crown network")
+    ap.add_argument("--model", default=None, help="a model directory (default: the bundled model)")
+    ap.add_argument("--kinds", nargs="+", choices=list(KINDS), default=list(KINDS))
     ap.add_argument("--dump", type=Path, default=None,
                     help="every crop's result (identification, flag, the review model's signals) as a pickle")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
-    seg = Segmenter(crowns=False if args.no_crowns else None)
+    seg = Segmenter(model=args.model, crowns=False if args.no_crowns else None)
     items = list(SharedDataset(find_shared_data(), split=args.splits))[:args.limit]
     jobs = []
     for item in items:
         teeth = np.unique(item.labels[item.labels > 0])
-        for kind, rule in KINDS.items():
+        for kind, rule in ((k, KINDS[k]) for k in args.kinds):
             for side in ((False, True) if kind != "anterior" else (False,)):
                 keep = teeth[rule(tooth_type(teeth), is_left(teeth), side)]
                 if len(keep) >= 2:
@@ -90,20 +97,22 @@ def main() -> None:
             refused[kind].append(f"{item.name} {kind}{' left' if side else ''}: {e}")
             continue
         gt = [t for t in tooth_overlaps(mesh, res.labels, labels).values() if t["in_gt"]]
-        rows[kind].append({"k": sum(bool(t["identified"]) for t in gt), "n": len(gt), "jaw_ok": res.jaw == item.jaw,
+        rows[kind].append({"name": item.name, "side": side, "k": sum(bool(t["identified"]) for t in gt), "n": len(gt),
+                           "jaw_ok": res.jaw == item.jaw, "teeth_acc": _area_agree(mesh, res.labels > 0, labels > 0),
                            "flag": res.needs_review, "signals": res.doubt_signals,
                            "error": sum(bool(t["identified"]) for t in gt) < len(gt)})
     if args.dump is not None:
         args.dump.write_bytes(pickle.dumps({"rows": dict(rows), "refused": dict(refused)}))
-    print(f"| crop | crops | refused | FDI identification, pooled | jaw right | flagged for review | "
+    print(f"| crop | crops | refused | FDI identification, pooled | jaw right | teeth/gingiva area | flagged for review | "
           f"flagged of the crops with an error | of the others |  (margin {args.margin} mm)")
-    print("|---|---|---|---|---|---|---|---|")
-    for kind in KINDS:
+    print("|---|---|---|---|---|---|---|---|---|")
+    for kind in args.kinds:
         rr = rows[kind]
         k, n = sum(r["k"] for r in rr), sum(r["n"] for r in rr)
         err = [r for r in rr if r["k"] < r["n"]]
         print(f"| {kind} | {len(rr) + len(refused[kind])} | {len(refused[kind])} | {k}/{n} = {k / max(n, 1):.4f} | "
-              f"{sum(r['jaw_ok'] for r in rr)}/{len(rr)} | {sum(r['flag'] for r in rr)}/{len(rr)} | "
+              f"{sum(r['jaw_ok'] for r in rr)}/{len(rr)} | {np.mean([r['teeth_acc'] for r in rr] or [0]):.4f} | "
+              f"{sum(r['flag'] for r in rr)}/{len(rr)} | "
               f"{sum(r['flag'] for r in err)}/{len(err)} | {sum(r['flag'] for r in rr if r['k'] == r['n'])}/"
               f"{len(rr) - len(err)} |")
     for kind, lines in refused.items():

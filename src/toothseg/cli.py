@@ -122,10 +122,11 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--sources", nargs="+", default=None, metavar="SOURCE",
                    help="train and select on these manifest sources only (default: all; the source-transfer "
                         "protocol leaves one out)")
-    t.add_argument("--augment", nargs="+", default=[], choices=["trim", "density", "atypical"], metavar="NAME",
+    t.add_argument("--augment", nargs="+", default=[], choices=["trim", "density", "atypical", "partial"], metavar="NAME",
                    help="add a variant of every train scan with its features recomputed: trim (gingiva cut "
                         "2-10 mm closer to the teeth), density (re-simplified to 0.5-1x its faces), atypical (premolars "
-                        "extracted with the spaces closed, or a tooth missing); default none")
+                        "extracted with the spaces closed, or a tooth missing), partial (a quadrant, segment or run of 2-8 teeth "
+                        "cut through the gingiva); default none")
     t.add_argument("--no-feature-augment", action="store_true",
                    help="train without the feature-space augmentation (mirror, frame error, scale, noise): the ablation")
     t.add_argument("--no-coord", action="store_true",

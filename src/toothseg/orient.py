@@ -57,11 +57,14 @@ class Frame:
     """The rigid transform from a scan's own coordinates to the canonical frame.
 
     ``matrix`` is 4×4 homogeneous, ``p_canonical = matrix @ p_input``; ``mode`` says how ``z`` was
-    found (``"cast"``: base plane, ``"intraoral"``: principal axes and vector area).
+    found (``"cast"``: base plane, ``"intraoral"``: principal axes and vector area); ``round_layer``:
+    the crown layer had no opening and was not elongated (``Orienter(accept_round=True)``), so ``y``
+    is only the layer's least axis.
     """
 
     matrix: np.ndarray
     mode: str
+    round_layer: bool = False
 
     @cached_property
     def inverse(self) -> np.ndarray:
@@ -173,7 +176,10 @@ class Orienter:
     search_deg : the parabola fit searches ± this many degrees around the opening, at 1° steps.
     segment_aspect : a crown layer with no opening around its centre is a straight segment (a
         posterior or anterior part scanned alone) when its in-plane extent is at least this many
-        times longer than wide; anything rounder is refused as no dental arch.
+        times longer than wide; anything rounder is refused as no dental arch unless ``accept_round``.
+    accept_round : a rounder layer without an opening (a short round anterior crop, or no teeth at
+        all) gets a frame too, its ``y`` across the layer's least axis, marked ``Frame.round_layer``: the
+        caller tells a crop from a dome by the teeth it finds (:class:`toothseg.pipeline.Segmenter`).
     """
 
     def __init__(
@@ -186,6 +192,7 @@ class Orienter:
         n_bins: int = 72,
         search_deg: float = 35.0,
         segment_aspect: float = 2.0,
+        accept_round: bool = False,
     ) -> None:
         self.plane_angle_deg = plane_angle_deg
         self.min_plane_fraction = min_plane_fraction
@@ -195,6 +202,7 @@ class Orienter:
         self.n_bins = n_bins
         self.search_deg = search_deg
         self.segment_aspect = segment_aspect
+        self.accept_round = accept_round
 
     def frame(self, mesh: Mesh) -> Frame:
         """The canonical :class:`Frame` of ``mesh`` (which is not changed)."""
@@ -207,7 +215,7 @@ class Orienter:
         arch = h >= _weighted_quantile(h, a, self.arch_quantile)
         e1, e2 = self._plane_basis(c[arch], a[arch], z)
         uv = np.stack([(c[arch] - mu) @ e1, (c[arch] - mu) @ e2], axis=1)
-        ant = self._anterior(uv, a[arch])
+        ant, round_ = self._anterior(uv, a[arch])
         y = ant[0] * e1 + ant[1] * e2
         x = np.cross(y, z)
         rot = np.stack([x, y, z])
@@ -217,7 +225,7 @@ class Orienter:
         m = np.eye(4)
         m[:3, :3] = rot
         m[:3, 3] = -rot @ mu - 0.5 * (lo + hi)
-        return Frame(matrix=m, mode=mode)
+        return Frame(matrix=m, mode=mode, round_layer=round_)
 
     def _occlusal_axis(self, mesh: Mesh) -> tuple[np.ndarray, str]:
         c, a = mesh.face_centroids, mesh.face_areas
@@ -244,15 +252,17 @@ class Orienter:
             z = vec[:, 0] * (1.0 if vec[:, 0] @ z0 >= 0 else -1.0)
         return z, "intraoral"
 
-    def _segment_direction(self, d: np.ndarray, w: np.ndarray) -> np.ndarray:
+    def _segment_direction(self, d: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, bool]:
         """Unit 2-vector across a straight segment (its least in-plane axis, the sign by the skew of
         the crown layer along it): which end of the arch the segment came from is the numbering's
-        to find (it scores a partial arch in every in-plane turn). Refuses a rounder layer."""
+        to find (it scores a partial arch in every in-plane turn). A rounder layer is refused, or
+        with ``accept_round`` given the same direction and True."""
         ev, vec = np.linalg.eigh(np.cov(d.T, aweights=w))
-        if ev[1] < self.segment_aspect ** 2 * max(ev[0], 1e-12):
+        round_ = bool(ev[1] < self.segment_aspect ** 2 * max(ev[0], 1e-12))
+        if round_ and not self.accept_round:
             raise InputError("no dental arch found: the crown layer surrounds its centre in every direction")
         minor = vec[:, 0]
-        return minor if w @ (d @ minor) ** 3 >= 0 else -minor
+        return (minor if w @ (d @ minor) ** 3 >= 0 else -minor), round_
 
     @staticmethod
     def _plane_basis(points: np.ndarray, weights: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -262,8 +272,9 @@ class Orienter:
         e1 /= np.linalg.norm(e1)
         return e1, np.cross(z, e1)
 
-    def _anterior(self, uv: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """Unit 2-vector toward the incisors: opposite the widest empty sector, refined by a parabola."""
+    def _anterior(self, uv: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Unit 2-vector toward the incisors: opposite the widest empty sector, refined by a parabola;
+        and whether the layer was round without an opening (:meth:`_segment_direction`)."""
         cen = (w @ uv) / w.sum()
         d = uv - cen
         nb = self.n_bins
@@ -289,7 +300,7 @@ class Orienter:
             coef = np.linalg.lstsq(A, ys * sw, rcond=None)[0]
             res[i] = np.sum((A @ coef - ys * sw) ** 2)
         t = thetas[int(np.argmin(res))]
-        return np.array([np.cos(t), np.sin(t)])
+        return np.array([np.cos(t), np.sin(t)]), False
 
 
 def canonical_frame(mesh: Mesh, **params) -> Frame:

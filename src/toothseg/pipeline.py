@@ -27,8 +27,7 @@ from .nets import NetBundle, load_model, predict_proba
 from .numbering import ArchModel, load_arch_model, number_teeth
 from .orient import Frame, JawDetector, canonical_frame, resolve_jaw
 from .refine import refine_full_resolution
-from .regions import rough_regions
-from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, backproject, upsample
+from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, backproject
 from .teeth import fdi_probabilities
 from .validate import check_scan
 
@@ -187,7 +186,7 @@ class Segmenter:
 
         step("orient")
         coarse = self._simplifier().pre_decimated(mesh)  # a large scan: oriented and simplified from fewer faces
-        frame = canonical_frame(coarse)
+        frame = canonical_frame(coarse, accept_round=True)  # a round crop is told from a dome by its teeth
 
         def in_frame(f: Frame) -> tuple[Mesh, Mesh]:
             """The scan and the mesh to simplify (the same one unless pre-decimated), in frame ``f``."""
@@ -202,7 +201,7 @@ class Segmenter:
         notes: tuple[str, ...] = ()
         lift = crown_lift(small, p_teeth[:, 1])
         if lift < MIN_CROWN_LIFT:  # the frame's occlusal direction may be reversed: try the other way up
-            turned = Frame(_TURN @ frame.matrix, frame.mode)
+            turned = replace(frame, matrix=_TURN @ frame.matrix)
             t_full, t_work = in_frame(turned)
             t_small, t_teeth, t_type = self._networks(t_work, step)
             t_lift = crown_lift(t_small, t_teeth[:, 1])
@@ -227,6 +226,9 @@ class Segmenter:
         step("numbering")
         num = number_teeth(self._arch(), small, types, p_type, jaw_prior=p_upper, jaw=given, crowns=crowns)
         jaw_, fdi_small = num.jaw, num.labels
+        if frame.round_layer and len(np.unique(fdi_small[fdi_small > 0])) < 2:
+            raise InputError("no dental arch found: the crown layer surrounds its centre in every direction "
+                             "and fewer than two teeth were found")
         signals, review = scan_signals(num), self._review()
         doubt = float(review.predict_proba(signals)[0])
         classes, probs = fdi_probabilities(small, fdi_small, p_teeth[:, 1], p_type, jaw_)
@@ -261,12 +263,7 @@ class Segmenter:
         scan, or a large scan's :meth:`~toothseg.simplify.Simplifier.pre_decimated` mesh): the
         networks' mesh and its teeth/gingiva (F, 2) and tooth-type (F, 8) probabilities."""
         step("simplify")
-        simplifier = self._simplifier()
-        work = upsample(mesh, simplifier.target(mesh.n_faces) // 2)  # a coarse scan: up to the working resolution
-        small = work
-        if work.n_faces > simplifier.target(work.n_faces):
-            codes = rough_regions(work).codes if self.simplify_mode == "boundary" else None
-            small = simplifier.simplify(work, codes)
+        small = self._simplifier().network_mesh(mesh)
         step("features")
         feats = compute_features(small)
         step("networks")

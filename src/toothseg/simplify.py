@@ -122,6 +122,19 @@ class Simplifier:
         n = int(round(self.pre_decimate * self.target(mesh.n_faces)))
         return qem_decimate(mesh, n, self.preserve_border) if mesh.n_faces > n else mesh
 
+    def network_mesh(self, mesh: Mesh) -> Mesh:
+        """The mesh the networks see of a canonical-frame ``mesh``: a coarse one :func:`upsample`-d to
+        half the target first, then one above the target simplified to it (in boundary mode with the
+        regions of :func:`toothseg.regions.rough_regions`). Inference and training both come here."""
+        work = upsample(mesh, self.target(mesh.n_faces) // 2)
+        if work.n_faces <= self.target(work.n_faces):
+            return work
+        if self.mode != "boundary":
+            return self.simplify(work)
+        from .regions import rough_regions
+
+        return self.simplify(work, rough_regions(work).codes)
+
     def vertex_weights(self, mesh: Mesh, codes: np.ndarray) -> np.ndarray:
         """(V,) collapse weight of each vertex: the largest of its faces' region weights."""
         w = np.asarray(self.weights, dtype=np.float64)[np.asarray(codes, dtype=np.int64)]

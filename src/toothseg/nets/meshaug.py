@@ -13,7 +13,11 @@ cached by content like any scan's, the normaliser is the originals'):
   quadric collapse, :class:`~toothseg.simplify.Simplifier`), labels by nearest face (Sec. 4.5);
 - :class:`Atypical` (``atypical``): an atypical dentition made of the scan
   (:mod:`toothseg.synth.atypical`): both first or both second premolars extracted with the spaces
-  closed, or a lateral incisor, canine, first or second molar missing with its space kept.
+  closed, or a lateral incisor, canine, first or second molar missing with its space kept;
+- :class:`Partial` (``partial``): a partial arch of the scan (:func:`toothseg.synth.partial.random_crop`:
+  a quadrant, an anterior or posterior segment, a quadrant with the other side's incisors or a run of
+  2–8 teeth, cut through the gingiva), brought to the mesh the networks see as at inference
+  (:meth:`~toothseg.simplify.Simplifier.network_mesh`: a small crop is subdivided, then simplified).
 
 Each variant is drawn from its own generator, seeded by the seed, the transform and the scan's name,
 so it does not depend on the order or the set of scans.
@@ -33,8 +37,9 @@ from ..mesh import Mesh
 from ..orient import canonical_frame
 from ..simplify import Simplifier, backproject
 from ..synth.atypical import close_spaces, remove_crown
+from ..synth.partial import random_crop
 
-__all__ = ["MeshTransform", "TrimGingiva", "Resimplify", "Atypical", "MESH_AUGMENTATIONS", "variant_rng"]
+__all__ = ["MeshTransform", "TrimGingiva", "Resimplify", "Atypical", "Partial", "MESH_AUGMENTATIONS", "variant_rng"]
 
 
 class MeshTransform(Protocol):
@@ -101,8 +106,23 @@ class Atypical:
         return remove_crown(canon, labels, single[rng.integers(len(single))]) if single else (canon, labels)
 
 
+class Partial:
+    """A partial arch of the scan (:func:`~toothseg.synth.partial.random_crop`, gingival margin
+    ``U(low_mm, high_mm)``) in its own canonical frame, as the networks would see it
+    (:meth:`~toothseg.simplify.Simplifier.network_mesh`), labels by nearest face."""
+
+    def __init__(self, low_mm: float = 1.5, high_mm: float = 5.0) -> None:
+        self.low_mm, self.high_mm = low_mm, high_mm
+
+    def __call__(self, mesh: Mesh, labels: np.ndarray, rng: np.random.Generator) -> tuple[Mesh, np.ndarray]:
+        sub, lab = random_crop(mesh, labels, rng, (self.low_mm, self.high_mm))
+        canon = canonical_frame(sub, accept_round=True).apply(sub)
+        small = Simplifier().network_mesh(canon)
+        return small, (lab if small is canon else backproject(canon, small, lab))
+
+
 MESH_AUGMENTATIONS: dict[str, Callable[[], MeshTransform]] = {"trim": TrimGingiva, "density": Resimplify,
-                                                              "atypical": Atypical}
+                                                              "atypical": Atypical, "partial": Partial}
 """Name (``toothseg train --augment NAME``) → transform class (default parameters)."""
 
 

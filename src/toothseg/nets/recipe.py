@@ -93,7 +93,7 @@ def _variants(item: Item, augment: Sequence[str], seed: int) -> Iterator[tuple[s
     for name in augment:
         mesh, labels = MESH_AUGMENTATIONS[name]()(item.mesh, np.asarray(item.labels, dtype=np.int64),
                                                   variant_rng(seed, name, item.name))
-        yield f"{item.name}~{name}", canonical_frame(mesh).apply(mesh), labels
+        yield f"{item.name}~{name}", canonical_frame(mesh, accept_round=True).apply(mesh), labels
 
 
 def load_sets(
