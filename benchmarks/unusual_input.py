@@ -35,13 +35,12 @@ from rich.console import Console
 from rich.progress import track
 from scipy.spatial.transform import Rotation
 
-from partial import KINDS, crop
 from toothseg.data import find_shared_data
-from toothseg.fdi import is_left, tooth_type
 from toothseg.io import read_scan
 from toothseg.mesh import Mesh
 from toothseg.orient import canonical_frame
 from toothseg.synth import make_arch
+from toothseg.synth.partial import PARTIAL_KINDS, crop_teeth, partial_teeth
 from toothseg.validate import check_scan, holds_two_jaws, outward_score
 
 TURN = np.diag([-1.0, 1.0, -1.0, 1.0])
@@ -125,13 +124,13 @@ def main() -> None:
             count("shared scan cut in two halves not two jaws", not holds_two_jaws(halves), f"{f} axis {axis}")
         lab = s.face_labels
         teeth = np.unique(lab[lab > 0])
-        for kind, rule in KINDS.items():
+        for kind in PARTIAL_KINDS[:4]:
             for side in (False, True):
-                keep = teeth[rule(tooth_type(teeth), is_left(teeth), side)]
+                keep = partial_teeth(kind, teeth, side)
                 if len(keep) < 2 or (kind == "anterior" and side):
                     continue
                 for mg in (0.0, 3.0):
-                    cm, _ = crop(m, lab, keep, mg)
+                    cm, _ = crop_teeth(m, lab, keep, mg)
                     if cm.n_faces < 1000:
                         continue
                     sc = outward_score(cm)

@@ -1,4 +1,4 @@
-"""Mesh-level training augmentations: trimmed gingiva, re-simplified density."""
+"""Mesh-level training augmentations: trimmed gingiva, re-simplified density, atypical dentitions, partial arches."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from toothseg.nets.meshaug import MESH_AUGMENTATIONS, Atypical, Resimplify, TrimGingiva, variant_rng
+from toothseg.nets.meshaug import MESH_AUGMENTATIONS, Atypical, Partial, Resimplify, TrimGingiva, variant_rng
+from toothseg.simplify import DEFAULT_TARGET_FACES
 from toothseg.synth import make_arch
 
 
@@ -53,7 +54,7 @@ def test_variants_are_seeded_per_scan_and_transform(arch):
     assert not np.array_equal(a, variant_rng(0, "trim", "ios3d/002_upper.ply").random(3))
     assert not np.array_equal(a, variant_rng(0, "density", "ios3d/001_upper.ply").random(3))
     assert not np.array_equal(a, variant_rng(1, "trim", "ios3d/001_upper.ply").random(3))
-    assert set(MESH_AUGMENTATIONS) == {"trim", "density", "atypical"}
+    assert set(MESH_AUGMENTATIONS) == {"trim", "density", "atypical", "partial"}
 
 
 def test_atypical_takes_out_teeth_and_keeps_the_faces(arch):
@@ -66,3 +67,18 @@ def test_atypical_takes_out_teeth_and_keeps_the_faces(arch):
         if len(gone[-1]) == 2:
             assert gone[-1][0] % 10 == gone[-1][1] % 10 in (4, 5)
     assert len(set(gone)) > 2  # several kinds of case
+
+
+def test_partial_crops_are_brought_to_the_networks_resolution(arch):
+    """Each crop keeps 2+ of the jaw's teeth and their gingiva only, in a canonical frame, at the
+    resolution the networks see at inference (a crop of a 12k arch is subdivided, then simplified)."""
+    kept = []
+    teeth = set(np.unique(arch.labels)) - {0}
+    for k in range(8):
+        mesh, labels = Partial()(arch.mesh, arch.labels, variant_rng(0, "partial", f"scan{k}"))
+        found = set(np.unique(labels)) - {0}
+        assert 2 <= len(found) and found <= teeth and len(labels) == mesh.n_faces
+        assert DEFAULT_TARGET_FACES // 2 <= mesh.n_faces <= DEFAULT_TARGET_FACES
+        assert mesh.area < arch.mesh.area
+        kept.append(tuple(sorted(found)))
+    assert len(set(kept)) > 4 and any(len(k) < len(teeth) / 2 for k in kept)

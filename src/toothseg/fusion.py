@@ -54,9 +54,8 @@ def with_weights(model: ArchModel, weights: dict[str, float]) -> ArchModel:
 
 def case_log_likelihood(model: ArchModel, case: FitCase) -> float:
     """log P(true jaw) + Σ over the case's tooth instances of log P(true position | jaw), under ``model``."""
-    pu = float(np.clip(case.prior, 1e-6, 1 - 1e-6))
-    scored = {j: model._score(case.evidence, j) for j in JAWS}
-    log_jaw = {j: scored[j][3] + model.jaw_weight * np.log(pu if j == "upper" else 1 - pu) for j in JAWS}
+    scored = model.jaw_scores(case.evidence, case.prior)
+    log_jaw = {j: scored[j][3] for j in JAWS}
     ll = log_jaw[case.jaw] - logsumexp(list(log_jaw.values()))
     post = scored[case.jaw][2]
     known = case.positions >= 0

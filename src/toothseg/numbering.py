@@ -486,19 +486,29 @@ class ArchModel:
         post = sum(np.exp(z - log_z) * r[2] for z, r in zip(log_zs, runs))
         return runs[best][0], runs[best][1] - n, post, log_z
 
-    def _score(self, d: TeethDescriptors, jaw: Jaw) -> tuple[np.ndarray, float, np.ndarray, float]:
+    def _score(self, d: TeethDescriptors, jaw: Jaw, log_prior: float = 0.0) -> tuple[np.ndarray, float, np.ndarray, float]:
         """:meth:`_chain` of a whole arch or, for at most :data:`_PARTIAL_MAX_TEETH` teeth, of a
         whole or a partial arch (prior :data:`_PARTIAL_PRIOR`), whichever the evidence favours;
-        the evidence sums both."""
+        the evidence sums both. ``log_prior``, the geometric jaw prior's log-probability of ``jaw``,
+        weighs the whole-arch reading only: its cues (the palate inside the arch, the arch's
+        shape) are a whole arch's, so a partial arch's jaw is told by its teeth alone (prior ½)."""
         full = self._chain(d, jaw)
         if len(d) > _PARTIAL_MAX_TEETH:
-            return full
+            return full[0], full[1] + log_prior, full[2], full[3] + log_prior
         part = self._partial_chain(d, jaw)
-        lf, lp = np.log1p(-_PARTIAL_PRIOR), np.log(_PARTIAL_PRIOR)
+        lf, lp = np.log1p(-_PARTIAL_PRIOR) + log_prior, np.log(_PARTIAL_PRIOR) + np.log(0.5)
         log_z = float(np.logaddexp(lf + full[3], lp + part[3]))
         w = np.exp(lp + part[3] - log_z)
         path, joint = (part[0], lp + part[1]) if lp + part[1] > lf + full[1] else (full[0], lf + full[1])
         return path, joint, (1 - w) * full[2] + w * part[2], log_z
+
+    def jaw_scores(self, d: TeethDescriptors, p_upper: float | None = None,
+                   jaws: tuple[Jaw, ...] = JAWS) -> dict[Jaw, tuple[np.ndarray, float, np.ndarray, float]]:
+        """:meth:`_score` of each of ``jaws`` with the geometric prior ``p_upper`` (None: ½) at
+        weight :attr:`jaw_weight`: path, its joint log-probability, per-instance posteriors, and
+        the log-evidence, whose softmax over the jaws is the jaw's posterior."""
+        pu = 0.5 if p_upper is None else float(np.clip(p_upper, 1e-6, 1 - 1e-6))
+        return {j: self._score(d, j, self.jaw_weight * float(np.log(pu if j == "upper" else 1 - pu))) for j in jaws}
 
     def number(self, mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray, jaw_prior: float | None = None,
                jaw: Jaw | None = None, crowns: CrownClassifier | None = None) -> Numbering:
@@ -509,10 +519,9 @@ class ArchModel:
         if len(d) == 0:
             j = jaw or ("upper" if (jaw_prior or 0.5) >= 0.5 else "lower")
             return Numbering(np.zeros(mesh.n_faces, np.int64), j, 1.0, np.zeros(0, np.int64), np.zeros(0), 1.0)
-        jaws = (jaw,) if jaw is not None else JAWS
-        pu = 0.5 if jaw_prior is None else float(np.clip(jaw_prior, 1e-6, 1 - 1e-6))
-        res = {j: self._score(d, j) for j in jaws}
-        log_post = {j: res[j][3] + self.jaw_weight * np.log(pu if j == "upper" else 1 - pu) for j in jaws}
+        res = self.jaw_scores(d, jaw_prior, (jaw,) if jaw is not None else JAWS)
+        jaws = tuple(res)
+        log_post = {j: res[j][3] for j in jaws}
         norm = logsumexp(list(log_post.values()))
         best = max(jaws, key=lambda j: log_post[j])
         path, vit, post, log_z = res[best]
@@ -587,11 +596,22 @@ def number_teeth(model: ArchModel, mesh: Mesh, type_labels: np.ndarray, type_pro
     """Instances of a type labelling (:func:`toothseg.teeth.segment_instances`) numbered by
     ``model``. The sticky split needs a jaw (its teeth's breadths) before the model has chosen
     one: the given ``jaw``, else the prior's; if the model then chooses the other jaw, the split
-    is redone with that jaw's breadths and the teeth numbered again. ``crowns``: the crown network
-    (:meth:`ArchModel.number`)."""
+    is redone with that jaw's breadths and the teeth numbered again. A partial arch (at most
+    :data:`_PARTIAL_MAX_TEETH` teeth, no jaw given) has no geometric jaw cue to trust, and each
+    jaw's split reads its own jaw (two lower incisors split as upper ones make one upper incisor):
+    it is split and numbered both ways, and of the numberings that keep the jaw they were split
+    for (else of both) the more probable one (:attr:`Numbering.confidence`) is kept. ``crowns``: the crown network (:meth:`ArchModel.number`)."""
+    def numbered(split: Jaw) -> Numbering:
+        return model.number(mesh, segment_instances(mesh, type_labels, type_probs, split), type_probs, jaw_prior,
+                            jaw, crowns)
+
     guess = jaw or ("upper" if (0.5 if jaw_prior is None else jaw_prior) >= 0.5 else "lower")
-    num = model.number(mesh, segment_instances(mesh, type_labels, type_probs, guess), type_probs, jaw_prior, jaw, crowns)
+    num = numbered(guess)
+    if jaw is None and len(num.tooth_fdi) <= _PARTIAL_MAX_TEETH:
+        split = "lower" if guess == "upper" else "upper"
+        other = numbered(split)
+        kept = [n for n, j in ((num, guess), (other, split)) if n.jaw == j] or [num, other]
+        return max(kept, key=lambda n: n.confidence)
     if num.jaw != guess:
-        num = model.number(mesh, segment_instances(mesh, type_labels, type_probs, num.jaw), type_probs, jaw_prior, jaw,
-                           crowns)
+        num = numbered(num.jaw)
     return num
