@@ -253,3 +253,19 @@ def test_partial_arch_in_a_turned_frame(keep, turn):
     m = Mesh(a.mesh.vertices @ rot.T + np.array([7.0, -12.0, 0.0]), a.mesh.faces)
     fdi = _number(m, g, _type_probs(m, g, seed=7), jaw)
     assert np.mean(fdi[g > 0] == g[g > 0]) > 0.98
+
+
+@pytest.mark.parametrize("jaw", ["upper", "lower"])
+def test_a_partial_arch_is_not_held_by_a_wrong_geometric_jaw(jaw):
+    """The geometric jaw cue describes a whole arch (the palate inside it): on a canine-to-canine
+    segment it may be sure of the wrong jaw. The partial reading ignores it, and the teeth are
+    split for both jaws, so the lower incisors are not merged into upper-sized ones."""
+    a = make_arch(jaw, n_faces=12000, seed=12)
+    keep = [t for t in jaw_labels(jaw) if t % 10 <= 3]
+    g = np.where(np.isin(a.labels, keep), a.labels, 0)
+    wrong = 0.999 if jaw == "lower" else 0.001
+    num = number_teeth(load_arch_model(), a.mesh, tooth_type(g), _type_probs(a.mesh, g, seed=3), jaw_prior=wrong)
+    assert num.jaw == jaw and sorted(num.tooth_fdi.tolist()) == sorted(keep)
+    whole = number_teeth(load_arch_model(), a.mesh, tooth_type(a.labels), _type_probs(a.mesh, a.labels, seed=3),
+                         jaw_prior=0.999 if jaw == "upper" else 0.001)
+    assert whole.jaw == jaw and whole.p_jaw > 0.99  # a whole arch keeps its geometric prior
