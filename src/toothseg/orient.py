@@ -180,6 +180,10 @@ class Orienter:
     accept_round : a rounder layer without an opening (a short round anterior crop, or no teeth at
         all) gets a frame too, its ``y`` across the layer's least axis, marked ``Frame.round_layer``: the
         caller tells a crop from a dome by the teeth it finds (:class:`toothseg.pipeline.Segmenter`).
+    max_axis_area_deg : an intraoral scan's least principal axis more than this far from its vector
+        area lies along the surface, not through it (a canine-to-canine strip or a short run of
+        incisors is thinner labio-lingually than tall): the vector area starts the refinement
+        instead. Whole shared scans lie within 28° of it (docs/RESULTS.md, "Partial arches").
     """
 
     def __init__(
@@ -193,6 +197,7 @@ class Orienter:
         search_deg: float = 35.0,
         segment_aspect: float = 2.0,
         accept_round: bool = False,
+        max_axis_area_deg: float = 45.0,
     ) -> None:
         self.plane_angle_deg = plane_angle_deg
         self.min_plane_fraction = min_plane_fraction
@@ -203,6 +208,7 @@ class Orienter:
         self.search_deg = search_deg
         self.segment_aspect = segment_aspect
         self.accept_round = accept_round
+        self.max_axis_area_deg = max_axis_area_deg
 
     def frame(self, mesh: Mesh) -> Frame:
         """The canonical :class:`Frame` of ``mesh`` (which is not changed)."""
@@ -241,6 +247,8 @@ class Orienter:
             if closed or min(share, 1.0 - share) < 0.05:
                 return (normal if share > 0.5 else -normal), "cast"
         z0 = vec[:, 0] * (1.0 if vec[:, 0] @ va >= 0 else -1.0)
+        if abs(vec[:, 0] @ va) < np.cos(np.radians(self.max_axis_area_deg)) * np.linalg.norm(va):
+            z0 = va / np.linalg.norm(va)  # the least axis lies along the surface (a strip of incisors), not through it
         border = mesh.border_edges
         if len(border) and (mesh.vertices[border].mean(axis=(0, 1)) - mu) @ z0 > 0:
             z0 = -z0  # inward winding: the open border lies at the gingival end, not the crowns
