@@ -79,3 +79,24 @@ def test_partial_scans_are_segmented_not_refused(arch, kind):
     found = set(seg.teeth)
     assert len(found) >= 2 and seg.jaw == "upper"
     assert np.mean((seg.labels > 0) == (labels > 0)) > 0.9
+
+
+def _tilt_deg(frame, reference) -> float:
+    return float(np.degrees(np.arccos(np.clip(frame.rotation[2] @ reference.rotation[2], -1.0, 1.0))))
+
+
+def test_the_vector_area_starts_the_occlusal_axis_of_a_strip(shared_data):
+    """Canine-to-canine crops of real lower jaws: a strip of incisors is thinner labio-lingually than
+    tall, so its least principal axis lies along the surface; started from the vector area instead,
+    the occlusal axis comes nearer the whole jaw's. Whole scans' frames are unchanged."""
+    from toothseg.data import SharedDataset
+
+    items = [i for i in SharedDataset(shared_data, split=["val", "test"]) if i.jaw == "lower"][:12]
+    new, old = [], []
+    for item in items:
+        whole = Orienter().frame(item.mesh)
+        assert np.array_equal(whole.matrix, Orienter(max_axis_area_deg=90.0).frame(item.mesh).matrix)
+        mesh, _ = crop_teeth(item.mesh, item.labels, partial_teeth("anterior", np.unique(item.labels)[1:]), 3.0)
+        new.append(_tilt_deg(Orienter(accept_round=True).frame(mesh), whole))
+        old.append(_tilt_deg(Orienter(accept_round=True, max_axis_area_deg=90.0).frame(mesh), whole))
+    assert sum(t > 20 for t in new) < sum(t > 20 for t in old) and np.median(new) <= np.median(old)
