@@ -131,7 +131,7 @@ def test_reversed_occlusal_direction_is_turned_over(monkeypatch):
     a = make_arch("lower", n_faces=12000, seed=4)
     right = pipeline.Segmenter(refine=False).segment(a.mesh)
     monkeypatch.setattr(pipeline, "canonical_frame",
-                        lambda m: Frame(np.diag([-1.0, 1.0, -1.0, 1.0]) @ canonical_frame(m).matrix, "intraoral"))
+                        lambda m, **kw: Frame(np.diag([-1.0, 1.0, -1.0, 1.0]) @ canonical_frame(m, **kw).matrix, "intraoral"))
     turned = pipeline.Segmenter(refine=False).segment(a.mesh)
     assert any("occlusal direction reversed" in r for r in turned.repairs)
     assert turned.jaw == "lower" and face_accuracy(a.mesh, turned.labels, a.labels) > 0.97

@@ -177,8 +177,8 @@ class Orienter:
     segment_aspect : a crown layer with no opening around its centre is a straight segment (a
         posterior or anterior part scanned alone) when its in-plane extent is at least this many
         times longer than wide; anything rounder is refused as no dental arch unless ``accept_round``.
-    accept_round : a rounder layer without an opening (a short round anterior crop, or no teeth at
-        all) gets a frame too, its ``y`` across the layer's least axis, marked ``Frame.round_layer``: the
+    accept_round : a rounder layer without an opening on an open surface (a short round anterior
+        crop, or no teeth at all; a closed mesh, i.e. a cast, is still refused) gets a frame too, its ``y`` across the layer's least axis, marked ``Frame.round_layer``: the
         caller tells a crop from a dome by the teeth it finds (:class:`toothseg.pipeline.Segmenter`).
     max_axis_area_deg : an intraoral scan's least principal axis more than this far from its vector
         area lies along the surface, not through it (a canine-to-canine strip or a short run of
@@ -221,7 +221,7 @@ class Orienter:
         arch = h >= _weighted_quantile(h, a, self.arch_quantile)
         e1, e2 = self._plane_basis(c[arch], a[arch], z)
         uv = np.stack([(c[arch] - mu) @ e1, (c[arch] - mu) @ e2], axis=1)
-        ant, round_ = self._anterior(uv, a[arch])
+        ant, round_ = self._anterior(uv, a[arch], self.accept_round and not _is_closed(mesh))
         y = ant[0] * e1 + ant[1] * e2
         x = np.cross(y, z)
         rot = np.stack([x, y, z])
@@ -237,7 +237,7 @@ class Orienter:
         c, a = mesh.face_centroids, mesh.face_areas
         va = mesh.vector_area
         mu, _, vec = _weighted_axes(c, a)
-        closed = np.linalg.norm(va) < 0.05 * mesh.area
+        closed = _is_closed(mesh)
         mask, normal = largest_plane(mesh, self.plane_angle_deg, axis=vec[:, 0], max_tilt_deg=self.max_tilt_deg)
         if mask.any() and (closed or a[mask].sum() >= self.min_plane_fraction * mesh.area):
             # cast: the base's normal, turned toward the bulk of the model; a base is the bottom,
@@ -260,14 +260,14 @@ class Orienter:
             z = vec[:, 0] * (1.0 if vec[:, 0] @ z0 >= 0 else -1.0)
         return z, "intraoral"
 
-    def _segment_direction(self, d: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, bool]:
+    def _segment_direction(self, d: np.ndarray, w: np.ndarray, accept_round: bool) -> tuple[np.ndarray, bool]:
         """Unit 2-vector across a straight segment (its least in-plane axis, the sign by the skew of
         the crown layer along it): which end of the arch the segment came from is the numbering's
         to find (it scores a partial arch in every in-plane turn). A rounder layer is refused, or
         with ``accept_round`` given the same direction and True."""
         ev, vec = np.linalg.eigh(np.cov(d.T, aweights=w))
         round_ = bool(ev[1] < self.segment_aspect ** 2 * max(ev[0], 1e-12))
-        if round_ and not self.accept_round:
+        if round_ and not accept_round:
             raise InputError("no dental arch found: the crown layer surrounds its centre in every direction")
         minor = vec[:, 0]
         return (minor if w @ (d @ minor) ** 3 >= 0 else -minor), round_
@@ -280,7 +280,7 @@ class Orienter:
         e1 /= np.linalg.norm(e1)
         return e1, np.cross(z, e1)
 
-    def _anterior(self, uv: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, bool]:
+    def _anterior(self, uv: np.ndarray, w: np.ndarray, accept_round: bool = False) -> tuple[np.ndarray, bool]:
         """Unit 2-vector toward the incisors: opposite the widest empty sector, refined by a parabola;
         and whether the layer was round without an opening (:meth:`_segment_direction`)."""
         cen = (w @ uv) / w.sum()
@@ -289,7 +289,7 @@ class Orienter:
         b = np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
         occupied = np.bincount(b, weights=w, minlength=nb) > 0.002 * w.sum()
         if occupied.all():
-            return self._segment_direction(d, w)
+            return self._segment_direction(d, w, accept_round)
         # widest circular run of empty bins
         start = int(np.argmax(occupied))  # an occupied bin: runs never wrap past it
         ring = np.roll(~occupied, -start)
@@ -309,6 +309,11 @@ class Orienter:
             res[i] = np.sum((A @ coef - ys * sw) ** 2)
         t = thetas[int(np.argmin(res))]
         return np.array([np.cos(t), np.sin(t)]), False
+
+
+def _is_closed(mesh: Mesh) -> bool:
+    """A closed surface (a cast): its vector area nearly cancels; an open scan faces the scanner."""
+    return bool(np.linalg.norm(mesh.vector_area) < 0.05 * mesh.area)
 
 
 def canonical_frame(mesh: Mesh, **params) -> Frame:
