@@ -100,3 +100,14 @@ def test_the_vector_area_starts_the_occlusal_axis_of_a_strip(shared_data):
         new.append(_tilt_deg(Orienter(accept_round=True).frame(mesh), whole))
         old.append(_tilt_deg(Orienter(accept_round=True, max_axis_area_deg=90.0).frame(mesh), whole))
     assert sum(t > 20 for t in new) < sum(t > 20 for t in old) and np.median(new) <= np.median(old)
+
+
+def test_a_two_incisor_segment_passes_the_input_check_and_a_jaw_in_centimetres_does_not():
+    from toothseg.validate import check_scan
+
+    lower = make_arch("lower", n_faces=40000, seed=2)
+    mesh, _ = crop_teeth(lower.mesh, lower.labels, np.array([31, 41]), 1.5)
+    assert 10.0 < np.ptp(mesh.vertices, axis=0).max() < 15.0
+    check_scan(mesh)
+    with pytest.raises(InputError, match="spans"):
+        check_scan(lower.mesh.transformed(np.diag([0.1, 0.1, 0.1, 1.0])))

@@ -37,8 +37,9 @@ MIN_FACES = 1000
 """Fewest usable faces of a jaw scan (the scans of the paper have 100k or more)."""
 METRES_BELOW = 1.0
 """A scan whose largest extent is below this is in metres (a jaw spans 40–100 mm)."""
-EXTENT_MM = (15.0, 400.0)
-"""Largest extent, in millimetres, that a jaw scan (intraoral or a cast with its base) can have."""
+EXTENT_MM = (10.0, 400.0)
+"""Largest extent, in millimetres, that a jaw scan can have: from a segment of two lower incisors (about 11 mm
+with its gingiva) to a cast with its base; a whole jaw in centimetres (5–9 units) stays below it."""
 TWO_JAWS_MIN_SHARE = 0.2
 """Two jaws: the second-largest connected piece holds at least this share of the area ..."""
 TWO_JAWS_MIN_COS = 0.5
