@@ -13,6 +13,9 @@ the crops whose teeth all lie on one side and come out on that side (a tooth's n
 
     nice .venv/bin/python benchmarks/partial.py [--splits val test] [--sources SRC] [--limit N] [--margin 3]
         [--model DIR] [--kinds K ...] [--runs 2] [--no-crowns] [--dump PKL]
+
+``--crown-network``: instead, the crown network alone on the ground-truth crowns of every crop, each crop in its
+own canonical frame (its chain's ends and frame its own), against the same crowns read in the whole scan's frame.
 """
 
 from __future__ import annotations
@@ -26,12 +29,15 @@ import numpy as np
 from rich.progress import track
 from scipy.spatial.transform import Rotation
 
+from toothseg.crowns import CROWN_FDI, crown_class, load_crown_model
 from toothseg.data import SharedDataset, find_shared_data
 from toothseg.errors import InputError
 from toothseg.fdi import is_left
 from toothseg.mesh import Mesh
 from toothseg.metrics import tooth_overlaps
+from toothseg.orient import canonical_frame
 from toothseg.pipeline import Segmenter
+from toothseg.teeth import arch_order
 from toothseg.synth.partial import PARTIAL_KINDS, crop_teeth, partial_teeth
 
 
@@ -60,6 +66,39 @@ def _area_agree(mesh: Mesh, a: np.ndarray, b: np.ndarray) -> float:
     return float(mesh.face_areas[a == b].sum() / mesh.area)
 
 
+def crown_readings(crowns, mesh: Mesh, labels: np.ndarray) -> dict[int, int]:
+    """FDI number → the crown network's top class for each ground-truth crown of ``mesh`` in its own frame, the
+    chain read in the direction whose crowns the network is surer of (a crop's chain may run either way, and
+    the numbering scores both)."""
+    canon = canonical_frame(mesh, accept_round=True).apply(mesh)
+    lab = np.where(crown_class(labels) > 0, labels, 0)
+    ids, cent = arch_order(canon, lab)
+    ways = [crowns.predict_proba(canon, lab, i, c) for i, c in ((ids, cent), (ids[::-1], cent[::-1]))]
+    ways[1] = ways[1][::-1]
+    p = max(ways, key=lambda w: float(np.log(w.max(1) + 1e-9).sum()))
+    return dict(zip(ids.tolist(), CROWN_FDI[p.argmax(1)].tolist()))
+
+
+def crown_network_table(jobs: list, model: str | None, margin: float) -> None:
+    """The crown network on every crop's ground-truth crowns against the same crowns in the whole scan."""
+    crowns = load_crown_model(model, inference=True)
+    whole: dict[str, dict[int, int]] = {}
+    rows = defaultdict(lambda: np.zeros(4, dtype=np.int64))  # crown right in crop, in whole, jaw right, crowns
+    for item, kind, _, keep in track(jobs, description=f"{len(jobs)} crops, crown network"):
+        if item.name not in whole:
+            whole[item.name] = crown_readings(crowns, item.mesh, item.labels)
+        mesh, labels = crop_teeth(item.mesh, item.labels, keep, margin)
+        if mesh.n_faces < 1000:
+            continue
+        part = crown_readings(crowns, mesh, labels)
+        for t, p in part.items():
+            rows[kind] += [p == t, whole[item.name].get(t) == t, (p // 10 <= 2) == (t // 10 <= 2), 1]
+    print("| crop | crowns | FDI class in the crop's frame | the same crowns in the whole scan | jaw in the crop |\n"
+          "|---|---|---|---|---|")
+    for kind, (k, kw, kj, n) in [*rows.items(), ("all", sum(rows.values()))]:
+        print(f"| {kind} | {n} | {k / n:.3f} | {kw / n:.3f} | {kj / n:.3f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--splits", nargs="+", default=["val", "test"])
@@ -71,6 +110,8 @@ def main() -> None:
     ap.add_argument("--no-crowns", action="store_true", help="number without the crown network")
     ap.add_argument("--model", default=None, help="a model directory (default: the bundled model)")
     ap.add_argument("--kinds", nargs="+", choices=PARTIAL_KINDS, default=list(PARTIAL_KINDS))
+    ap.add_argument("--crown-network", action="store_true",
+                    help="the crown network alone on the crops' ground-truth crowns (no segmentation)")
     ap.add_argument("--dump", type=Path, default=None,
                     help="every crop's result (identification, flag, the review model's signals) as a pickle")
     args = ap.parse_args()
@@ -80,6 +121,9 @@ def main() -> None:
     jobs = [(item, kind, what, keep) for item in items
             for kind, what, keep in crops_of(np.unique(item.labels[item.labels > 0]), args.kinds, args.runs, rng)
             if len(keep) >= 2]
+    if args.crown_network:
+        crown_network_table(jobs, args.model, args.margin)
+        return
     rows, refused = defaultdict(list), defaultdict(list)
     for item, kind, what, keep in track(jobs, description=f"{len(jobs)} crops"):
         mesh, labels = crop_teeth(item.mesh, item.labels, keep, args.margin)
