@@ -366,26 +366,35 @@ def load_crown_model(model: str | Path | None = None, inference: bool = False) -
 
 
 def dataset_pools(data: str | Path | Sequence[str | Path], split: str, sources: list[str] | None = None,
-                  seed: int = 0) -> list[CrownPool]:
+                  seed: int = 0, partial: bool = False) -> list[CrownPool]:
     """:func:`crown_pools` of every scan of one split of the data folders (:class:`toothseg.data.SharedDataset`),
-    each in its canonical frame (:func:`toothseg.orient.canonical_frame`)."""
+    each in its canonical frame (:func:`toothseg.orient.canonical_frame`); with ``partial``, also of one partial
+    arch of each scan in its own frame (the crop of ``toothseg train --augment partial``,
+    :class:`toothseg.nets.meshaug.Partial`'s draw: a crop's chain ends and frame are its own)."""
     from rich.progress import track
 
     from .data import SharedDataset
+    from .nets.meshaug import variant_rng
     from .orient import canonical_frame
+    from .synth.partial import random_crop
 
     ds = SharedDataset(data, split=split, source=sources)
     pools: list[CrownPool] = []
     for i, it in enumerate(track(ds, description=f"crowns ({split})", total=len(ds), transient=True)):
         pools += crown_pools(canonical_frame(it.mesh).apply(it.mesh), it.labels, seed=seed + i)
+        if partial:
+            mesh, labels = random_crop(it.mesh, np.asarray(it.labels), variant_rng(seed, "partial", it.name))
+            pools += crown_pools(canonical_frame(mesh, accept_round=True).apply(mesh), labels, seed=seed + i)
     return pools
 
 
 def fit_crown_model(data: str | Path | Sequence[str | Path], sources: list[str] | None = None,
-                    **params) -> CrownClassifier:
-    """:meth:`CrownClassifier.fit` on the train split's crowns of the data folders, selected on the
-    val split's (optionally of some sources only)."""
-    return CrownClassifier(**params).fit(dataset_pools(data, "train", sources), dataset_pools(data, "val", sources))
+                    partial: bool = False, **params) -> CrownClassifier:
+    """:meth:`CrownClassifier.fit` on the train split's crowns of the data folders (with ``partial``, also
+    of a partial arch of each train scan, :func:`dataset_pools`), selected on the val split's (optionally of
+    some sources only)."""
+    return CrownClassifier(**params).fit(dataset_pools(data, "train", sources, partial=partial),
+                                         dataset_pools(data, "val", sources))
 
 
 def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_prob: float = 0.15,
