@@ -289,6 +289,17 @@ def test_cli_train_end_to_end(tmp_path, capsys) -> None:
     assert "written with other parameters (data_id" in capsys.readouterr().err
 
 
+def test_crown_pools_of_partial_arches(tmp_path) -> None:
+    """With ``partial``, the crown network's train pools add the crowns of one partial arch per train scan
+    (each crop in its own frame, at least two crowns and two gingiva patches each)."""
+    from toothseg.crowns import dataset_pools
+
+    data, _ = _mini_data(tmp_path)
+    whole = dataset_pools(data, "train")
+    both = dataset_pools(data, "train", partial=True)
+    assert len(both) >= len(whole) + 3 * 2 and sum(p.cls > 0 for p in both) > sum(p.cls > 0 for p in whole)
+
+
 def test_cli_train_with_mesh_augmentation(tmp_path) -> None:
     """`toothseg train --augment trim`: every train scan gets a trimmed variant whose features are
     computed (and cached) beside its own; val scans get none; the command and meta say so."""

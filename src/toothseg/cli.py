@@ -126,7 +126,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="add a variant of every train scan with its features recomputed: trim (gingiva cut "
                         "2-10 mm closer to the teeth), density (re-simplified to 0.5-1x its faces), atypical (premolars "
                         "extracted with the spaces closed, or a tooth missing), partial (a quadrant, segment or run of 2-8 teeth "
-                        "cut through the gingiva); default none")
+                        "cut through the gingiva; the crown network sees those crops' crowns too); default none")
     t.add_argument("--no-feature-augment", action="store_true",
                    help="train without the feature-space augmentation (mirror, frame error, scale, noise): the ablation")
     t.add_argument("--no-coord", action="store_true",
@@ -417,7 +417,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
     fit_arch_model(args.data, sources=args.sources, atypical="atypical" in args.augment, seed=args.seed).save(
         args.out / ARCH_FILE)  # the numbering's statistics, same scans (and atypical variants)
-    fit_crown_model(args.data, sources=args.sources, epochs=args.crown_epochs, seed=args.seed).save(
+    fit_crown_model(args.data, sources=args.sources, partial="partial" in args.augment, epochs=args.crown_epochs,
+                    seed=args.seed).save(
         args.out, meta={"training_command": command})  # the crown network, same scans
     print(args.out)
     return 0
