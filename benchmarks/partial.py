@@ -38,7 +38,7 @@ from toothseg.metrics import tooth_overlaps
 from toothseg.orient import canonical_frame
 from toothseg.pipeline import Segmenter
 from toothseg.teeth import arch_order
-from toothseg.synth.partial import PARTIAL_KINDS, crop_teeth, partial_teeth
+from toothseg.synth.partial import PARTIAL_KINDS, crop_teeth, partial_teeth, random_run
 
 
 def random_pose(mesh: Mesh, rng: np.random.Generator) -> Mesh:
@@ -53,8 +53,7 @@ def crops_of(teeth: np.ndarray, kinds: list[str], runs: int, rng: np.random.Gene
     for kind in kinds:
         if kind == "run":
             for _ in range(runs):
-                n = int(rng.integers(2, min(8, len(teeth)) + 1))
-                start = int(rng.integers(len(teeth) - n + 1))
+                start, n = random_run(len(teeth), rng)
                 yield kind, f"run {start}+{n}", partial_teeth(kind, teeth, start=start, length=n)
         else:
             for left in ((False, True) if kind != "anterior" else (False,)):

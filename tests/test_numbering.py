@@ -269,3 +269,15 @@ def test_a_partial_arch_is_not_held_by_a_wrong_geometric_jaw(jaw):
     whole = number_teeth(load_arch_model(), a.mesh, tooth_type(a.labels), _type_probs(a.mesh, a.labels, seed=3),
                          jaw_prior=0.999 if jaw == "upper" else 0.001)
     assert whole.jaw == jaw and whole.p_jaw > 0.99  # a whole arch keeps its geometric prior
+
+
+def test_a_given_jaw_takes_no_geometric_prior():
+    """With the jaw given, neither reading (whole or partial arch) is weighed by the geometric prior:
+    the numbering and its confidence do not depend on it."""
+    a = make_arch("lower", n_faces=12000, seed=12)
+    g = np.where(np.isin(a.labels, [41, 42, 43, 44, 45]), a.labels, 0)
+    p = _type_probs(a.mesh, g, seed=3)
+    runs = [number_teeth(load_arch_model(), a.mesh, tooth_type(g), p, jaw_prior=prior, jaw="lower")
+            for prior in (0.001, 0.999)]
+    assert np.array_equal(runs[0].labels, runs[1].labels)
+    assert runs[0].confidence == pytest.approx(runs[1].confidence, rel=1e-9)

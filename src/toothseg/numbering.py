@@ -486,17 +486,17 @@ class ArchModel:
         post = sum(np.exp(z - log_z) * r[2] for z, r in zip(log_zs, runs))
         return runs[best][0], runs[best][1] - n, post, log_z
 
-    def _score(self, d: TeethDescriptors, jaw: Jaw, log_prior: float = 0.0) -> tuple[np.ndarray, float, np.ndarray, float]:
+    def _score(self, d: TeethDescriptors, jaw: Jaw, log_prior: float = 0.0,
+               log_prior_partial: float = 0.0) -> tuple[np.ndarray, float, np.ndarray, float]:
         """:meth:`_chain` of a whole arch or, for at most :data:`_PARTIAL_MAX_TEETH` teeth, of a
         whole or a partial arch (prior :data:`_PARTIAL_PRIOR`), whichever the evidence favours;
-        the evidence sums both. ``log_prior``, the geometric jaw prior's log-probability of ``jaw``,
-        weighs the whole-arch reading only: its cues (the palate inside the arch, the arch's
-        shape) are a whole arch's, so a partial arch's jaw is told by its teeth alone (prior ½)."""
+        the evidence sums both. ``log_prior`` / ``log_prior_partial``: the log prior of ``jaw`` under
+        the whole-arch and under the partial reading (:meth:`jaw_scores`)."""
         full = self._chain(d, jaw)
         if len(d) > _PARTIAL_MAX_TEETH:
             return full[0], full[1] + log_prior, full[2], full[3] + log_prior
         part = self._partial_chain(d, jaw)
-        lf, lp = np.log1p(-_PARTIAL_PRIOR) + log_prior, np.log(_PARTIAL_PRIOR) + np.log(0.5)
+        lf, lp = np.log1p(-_PARTIAL_PRIOR) + log_prior, np.log(_PARTIAL_PRIOR) + log_prior_partial
         log_z = float(np.logaddexp(lf + full[3], lp + part[3]))
         w = np.exp(lp + part[3] - log_z)
         path, joint = (part[0], lp + part[1]) if lp + part[1] > lf + full[1] else (full[0], lf + full[1])
@@ -504,11 +504,16 @@ class ArchModel:
 
     def jaw_scores(self, d: TeethDescriptors, p_upper: float | None = None,
                    jaws: tuple[Jaw, ...] = JAWS) -> dict[Jaw, tuple[np.ndarray, float, np.ndarray, float]]:
-        """:meth:`_score` of each of ``jaws`` with the geometric prior ``p_upper`` (None: ½) at
-        weight :attr:`jaw_weight`: path, its joint log-probability, per-instance posteriors, and
-        the log-evidence, whose softmax over the jaws is the jaw's posterior."""
+        """:meth:`_score` of each of ``jaws``: path, its joint log-probability, per-instance posteriors,
+        and the log-evidence, whose softmax over the jaws is the jaw's posterior. With both jaws open,
+        the geometric prior ``p_upper`` (None: ½) at weight :attr:`jaw_weight` weighs the whole-arch
+        reading only: its cues (the palate inside the arch, the arch's shape) are a whole arch's, so a
+        partial arch's jaw is told by its teeth (prior ½). One jaw (given): no prior either way."""
+        if len(jaws) == 1:
+            return {jaws[0]: self._score(d, jaws[0])}
         pu = 0.5 if p_upper is None else float(np.clip(p_upper, 1e-6, 1 - 1e-6))
-        return {j: self._score(d, j, self.jaw_weight * float(np.log(pu if j == "upper" else 1 - pu))) for j in jaws}
+        return {j: self._score(d, j, self.jaw_weight * float(np.log(pu if j == "upper" else 1 - pu)), np.log(0.5))
+                for j in jaws}
 
     def number(self, mesh: Mesh, inst: np.ndarray, type_probs: np.ndarray, jaw_prior: float | None = None,
                jaw: Jaw | None = None, crowns: CrownClassifier | None = None) -> Numbering:
@@ -600,7 +605,8 @@ def number_teeth(model: ArchModel, mesh: Mesh, type_labels: np.ndarray, type_pro
     :data:`_PARTIAL_MAX_TEETH` teeth, no jaw given) has no geometric jaw cue to trust, and each
     jaw's split reads its own jaw (two lower incisors split as upper ones make one upper incisor):
     it is split and numbered both ways, and of the numberings that keep the jaw they were split
-    for (else of both) the more probable one (:attr:`Numbering.confidence`) is kept. ``crowns``: the crown network (:meth:`ArchModel.number`)."""
+    for (else of both) the more probable one (:attr:`Numbering.confidence`) is kept. ``crowns``:
+    the crown network (:meth:`ArchModel.number`)."""
     def numbered(split: Jaw) -> Numbering:
         return model.number(mesh, segment_instances(mesh, type_labels, type_probs, split), type_probs, jaw_prior,
                             jaw, crowns)

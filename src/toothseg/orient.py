@@ -178,8 +178,9 @@ class Orienter:
         posterior or anterior part scanned alone) when its in-plane extent is at least this many
         times longer than wide; anything rounder is refused as no dental arch unless ``accept_round``.
     accept_round : a rounder layer without an opening on an open surface (a short round anterior
-        crop, or no teeth at all; a closed mesh, i.e. a cast, is still refused) gets a frame too, its ``y`` across the layer's least axis, marked ``Frame.round_layer``: the
-        caller tells a crop from a dome by the teeth it finds (:class:`toothseg.pipeline.Segmenter`).
+        crop, or no teeth at all; a closed mesh, i.e. a cast, is still refused) gets a frame too, its
+        ``y`` across the layer's least axis, marked ``Frame.round_layer``: the caller tells a crop from
+        a dome by the teeth it finds (:class:`toothseg.pipeline.Segmenter`).
     max_axis_area_deg : an intraoral scan's least principal axis more than this far from its vector
         area lies along the surface, not through it (a canine-to-canine strip or a short run of
         incisors is thinner labio-lingually than tall): the vector area starts the refinement

@@ -10,8 +10,8 @@ tooth face), so the scan ends in the gingiva as a scanner stops there. The kinds
 * ``quadrant+2``: one side's teeth and the other side's two incisors;
 * ``run``: a short run of 2..8 teeth next to each other in arch order, anywhere on the arch.
 
-:func:`crop_teeth` cuts one crop; :func:`partial_teeth` says which teeth a kind keeps; :func:`random_crop`
-draws a kind, its side, the run and the margin (training, :class:`toothseg.nets.meshaug.Partial`).
+:func:`crop_teeth` cuts one crop; :func:`partial_teeth` says which teeth a kind keeps; :func:`random_run`
+draws a run; :func:`random_crop` draws a kind, its side, the run and the margin (training, :class:`toothseg.nets.meshaug.Partial`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 from ..fdi import is_left, tooth_type
 from ..mesh import Mesh
 
-__all__ = ["PARTIAL_KINDS", "along_arch", "partial_teeth", "crop_teeth", "random_crop"]
+__all__ = ["PARTIAL_KINDS", "along_arch", "partial_teeth", "crop_teeth", "random_run", "random_crop"]
 
 PARTIAL_KINDS = ("quadrant", "anterior", "posterior", "quadrant+2", "run")
 _RUN_TEETH = (2, 8)
@@ -64,6 +64,12 @@ def crop_teeth(mesh: Mesh, labels: np.ndarray, keep: np.ndarray, margin_mm: floa
     return sub, lab[idx]
 
 
+def random_run(n_teeth: int, rng: np.random.Generator) -> tuple[int, int]:
+    """``(start, length)`` of a run of 2..8 neighbouring teeth (at most ``n_teeth``) along the arch."""
+    length = int(rng.integers(_RUN_TEETH[0], min(_RUN_TEETH[1], max(n_teeth, 2)) + 1))
+    return int(rng.integers(max(n_teeth - length, 0) + 1)), length
+
+
 def random_crop(mesh: Mesh, labels: np.ndarray, rng: np.random.Generator, margin_mm: tuple[float, float] = (1.5, 5.0),
                 ) -> tuple[Mesh, np.ndarray]:
     """One partial arch of the jaw: a kind of :data:`PARTIAL_KINDS` drawn uniformly, its side, a run's
@@ -71,8 +77,7 @@ def random_crop(mesh: Mesh, labels: np.ndarray, rng: np.random.Generator, margin
     kind keeps fewer than 2 of its teeth (e.g. an anterior crop of a jaw without canines)."""
     teeth = np.unique(np.asarray(labels)[np.asarray(labels) > 0])
     kind = PARTIAL_KINDS[rng.integers(len(PARTIAL_KINDS))]
-    length = int(rng.integers(_RUN_TEETH[0], min(_RUN_TEETH[1], max(len(teeth), 2)) + 1))
-    start = int(rng.integers(max(len(teeth) - length, 0) + 1))
+    start, length = random_run(len(teeth), rng)
     keep = partial_teeth(kind, teeth, bool(rng.integers(2)), start, length)
     margin = float(rng.uniform(*margin_mm))
     return crop_teeth(mesh, labels, keep, margin) if len(keep) >= 2 else (mesh, np.asarray(labels))
