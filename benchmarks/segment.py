@@ -8,7 +8,8 @@ identification rate and mean DCD, and the ground-truth teeth not identified by k
 (:data:`toothseg.metrics.TOOTH_ERRORS`). Speed: one 16k-face shared scan and one 250k-face synthetic
 arch, per stage.
 
-Run: ``nice .venv/bin/python benchmarks/segment.py [--splits val test] [--speed-only] [--model DIR]``
+Run: ``nice .venv/bin/python benchmarks/segment.py [--splits val test] [--speed-only] [--model DIR]
+[--feature-spacing MM]``
 Prints Markdown tables for docs/RESULTS.md.
 """
 
@@ -94,9 +95,11 @@ def main() -> None:
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--json", default=None, help="also write the per-scan rows here")
     ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
+    ap.add_argument("--feature-spacing", type=float, default=None, metavar="MM",
+                    help="Segmenter(feature_spacing=MM): describe a subset of faces, then the disputed ones")
     args = ap.parse_args()
     root = find_shared_data()
-    segmenter = Segmenter(model=args.model)
+    segmenter = Segmenter(model=args.model, feature_spacing=args.feature_spacing)
     print(speed(root, segmenter))
     if args.speed_only or root is None:
         return

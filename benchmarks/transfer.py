@@ -18,7 +18,7 @@ and reused when their ``meta.json`` has the same training command; ``--resume`` 
 their checkpoints (a long one can be spread over several runs), ``--train-only`` trains the held-out models and stops
 (``benchmarks/peers/compare.py`` scores them).
 
-``--no-coord`` trains the face networks without the COORD block; ``--crown-epochs N`` trains the crown network per
+``--drop-blocks B...`` trains the face networks without those feature blocks (e.g. COORD); ``--crown-epochs N`` trains the crown network per
 held-out source too (in ``OUT/../crowns/without-SOURCE``, shared by the recipes run beside each other), so that no
 learned stage but the review model has seen the held-out source.
 
@@ -31,6 +31,7 @@ import argparse
 import json
 import shlex
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -58,23 +59,23 @@ METRICS = {  # name → how one group of per-scan rows becomes one number
 
 def trained_model(root: Path, model: Path, sources: list[str], budget: dict, cache: str | None, seed: int,
                   augment: list[str], variant: str = "nn", feature_augment: bool = True, resume: bool = False,
-                  coord: bool = True, crowns: Path | None = None) -> Path:
+                  drop_blocks: Sequence[str] = (), crowns: Path | None = None) -> Path:
     """The ``variant`` model trained on ``sources`` only, with the mesh-level ``augment`` variants
     (reused when already trained with this command; ``resume``: a stopped training continues from its checkpoints);
-    ``coord`` False: without the COORD block; ``crowns``: a folder whose crown network (trained on the same
+    ``drop_blocks``: without these feature blocks (e.g. COORD); ``crowns``: a folder whose crown network (trained on the same
     sources, :func:`trained_crowns`) is copied in."""
     opts = ["--data", str(root), "--out", str(model), "--variant", variant,
             "--faces-per-scan", str(budget["faces_per_scan"]), "--seed", str(seed), "--sources", *sources]
     opts += ["--epochs", str(budget["epochs"])] if budget["epochs"] is not None else []
     opts += ["--augment", *augment] if augment else []
     opts += [] if feature_augment else ["--no-feature-augment"]
-    opts += [] if coord else ["--no-coord"]
+    opts += ["--drop-blocks", *drop_blocks] if drop_blocks else []
     command = "toothseg train " + shlex.join(opts)
     meta = model / "meta.json"
     if not (meta.is_file() and (model / ARCH_FILE).is_file() and json.loads(meta.read_text()).get("training_command") == command):
         train_variant(root, model, variant=variant, cache_dir=cache, epochs=budget["epochs"],
                       faces_per_scan=budget["faces_per_scan"], seed=seed, command=command, sources=sources,
-                      augment=augment, feature_augment=feature_augment, resume=resume, coord=coord)
+                      augment=augment, feature_augment=feature_augment, resume=resume, drop_blocks=drop_blocks)
         fit_arch_model(root, sources=sources, atypical="atypical" in augment, seed=seed).save(model / ARCH_FILE)
     if crowns is not None:
         for name in (CROWN_FILE, "crowns.json"):
@@ -133,7 +134,8 @@ def main() -> None:
                     help="recipe (toothseg train --variant); the in-source model is the bundled one of that name "
                          "(the bundled two-level was trained on the 130 ios3d + msn train scans, before teeth3ds16k's)")
     ap.add_argument("--resume", action="store_true", help="continue stopped held-out trainings from their checkpoints")
-    ap.add_argument("--no-coord", action="store_true", help="face networks without the COORD block (toothseg train --no-coord)")
+    ap.add_argument("--drop-blocks", nargs="+", default=[], metavar="BLOCK",
+                    help="face networks without these feature blocks (toothseg train --drop-blocks)")
     ap.add_argument("--crown-epochs", type=int, default=0,
                     help="also train the crown network per held-out source for this many epochs (0: the held-out "
                          "models read the bundled crown network, which has seen every source)")
@@ -153,7 +155,7 @@ def main() -> None:
 
     def train(folder: str, sources: list[str], crowns: Path | None = None) -> Path:
         return trained_model(root, args.out / folder, sources, budget, args.cache, args.seed, args.augment,
-                             args.variant, not args.no_feature_augment, args.resume, not args.no_coord, crowns)
+                             args.variant, not args.no_feature_augment, args.resume, args.drop_blocks, crowns)
 
     def held_out(src: str) -> Path:
         rest = [s for s in every if s != src]
@@ -166,7 +168,7 @@ def main() -> None:
             print(held_out(src))
         return
     in_model = args.in_source_model or (None if args.variant == "nn" else args.variant)
-    changed = bool(args.augment) or args.no_feature_augment or args.no_coord  # the recipe changed: its in-source twin
+    changed = bool(args.augment) or args.no_feature_augment or bool(args.drop_blocks)  # the recipe changed: its in-source twin
     if args.in_source_model is None and (args.quick or changed):
         in_model = train("all-sources", every)
     in_source = Segmenter(model=in_model)

@@ -8,7 +8,8 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from toothseg.features import (
-    BLOCKS, FEATURE_VERSION, IMAGE_SHAPE, N_FEATURES, FeatureCache, FeatureNormalizer, block_slices,
+    BLOCKS, FEATURE_VERSION, IMAGE_SHAPE, N_FEATURES, FaceFeatures, FeatureCache, FeatureNormalizer, block_ranges,
+    block_slices, blocks_read,
     compute_features, feature_names, fit_normalizer, to_images,
 )
 from toothseg.features import curvature, geodesic, sdf
@@ -176,14 +177,14 @@ def test_cache_hit_miss_and_version(tmp_path, torus: Mesh, torus_feats: np.ndarr
     cache = FeatureCache(tmp_path)
     path = cache.path(torus)
     np.save(path, torus_feats)  # pre-seeded: a hit must not recompute
-    monkeypatch.setattr("toothseg.features.compute_features", lambda m: pytest.fail("recomputed on a hit"))
+    monkeypatch.setattr("toothseg.features.compute_features", lambda m, **_: pytest.fail("recomputed on a hit"))
     np.testing.assert_array_equal(cache.get_or_compute(torus), torus_feats)
     assert (cache.hits, cache.misses) == (1, 0)
     assert FeatureCache(tmp_path, version=FEATURE_VERSION + "x").get(torus) is None  # version is in the key
     moved = torus.transformed(np.diag([1.0, 1.0, 1.0, 1.0]) + np.eye(4, k=3) * 0.5)
     assert cache.key(moved) != cache.key(torus)  # geometry is in the key
 
-    monkeypatch.setattr("toothseg.features.compute_features", lambda m: np.ones((m.n_faces, 600), np.float32))
+    monkeypatch.setattr("toothseg.features.compute_features", lambda m, **_: np.ones((m.n_faces, 600), np.float32))
     small = Mesh(torus.vertices, torus.faces[:100])
     assert cache.get_or_compute(small).shape == (100, 600) and cache.misses == 1
     assert cache.path(small).is_file()
@@ -254,3 +255,43 @@ def test_agd_statistics_bitwise_as_numpy(k: int):
     d[:, : k // 3], w[:, : k // 3] = 0.0, 0.0
     w /= np.maximum(w.sum(axis=1, keepdims=True), 1e-30)
     assert np.array_equal(geodesic._weighted_stats(d, w), _weighted_stats_numpy(d, w))
+
+
+def test_blocks_not_asked_for_are_zero_and_the_rest_equal() -> None:
+    mesh = make_arch("upper", n_faces=2000, seed=3).mesh
+    full = compute_features(mesh)
+    sl = block_slices()
+    some = compute_features(mesh, blocks=["PCA", "COORD"])
+    for name, s in sl.items():
+        if name in ("PCA", "COORD"):
+            np.testing.assert_array_equal(some[:, s], full[:, s])
+        else:
+            assert not some[:, s].any()
+    with pytest.raises(ValueError, match="unknown feature block"):
+        compute_features(mesh, blocks=["AGD", "XYZ"])
+
+
+def test_blocks_read_from_a_mask() -> None:
+    mask = np.ones(N_FEATURES)
+    for a, b in block_ranges(["AGD", "COORD"]):
+        mask[a:b] = 0
+    assert blocks_read(mask) == ("CUR", "PCA", "SC", "SDF", "DMS", "SI")
+
+
+def test_face_features_share_one_pass() -> None:
+    """Rows of later calls equal the whole mesh's (the sample, AGD statistics and SDF
+    normalisation of the first call reused), and version 1's AGD is taken on the whole mesh."""
+    mesh = make_arch("upper", n_faces=6000, seed=4).mesh
+    full = compute_features(mesh)
+    ff = FaceFeatures(mesh)
+    first = ff()
+    again = ff(np.arange(5, mesh.n_faces, 7))
+    np.testing.assert_array_equal(first, full)
+    np.testing.assert_array_equal(again, full[5::7])
+    agd = block_slices()["AGD"]
+    v1 = compute_features(mesh, blocks=["AGD"], version="1")[:, agd]
+    np.testing.assert_array_equal(v1, geodesic.compute(mesh, surface_faces=None))
+    err = np.abs(full[:, agd] - v1).mean(axis=0) / v1.std(axis=0)
+    assert 0 < err.mean() < 0.25  # the 4k-face surface: another sample of the same quantity
+    with pytest.raises(ValueError, match="unknown feature version"):
+        compute_features(mesh, version="0")

@@ -35,7 +35,7 @@ def test_state_dict_reader_refuses_other_objects(tmp_path) -> None:
         read_state_dict(tmp_path / "module.pt")
 
 
-@pytest.mark.parametrize("ignore", [None, (593, 600)])
+@pytest.mark.parametrize("ignore", [(), ((593, 600),), ((0, 64), (377, 392), (593, 600))])
 def test_numpy_mlp_matches_torch(tmp_path, ignore) -> None:
     torch.manual_seed(0)
     net = build_net("mlp", 5, ignore).eval()

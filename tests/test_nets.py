@@ -13,7 +13,7 @@ import torch
 
 from toothseg.errors import InputError
 from toothseg.fdi import mirror, tooth_type
-from toothseg.features import FEATURE_VERSION, fit_normalizer
+from toothseg.features import BLOCKS, FEATURE_VERSION, block_ranges, fit_normalizer
 from toothseg.features import coords as coords_block
 from toothseg.mesh import Mesh
 from toothseg.nets import (
@@ -22,6 +22,7 @@ from toothseg.nets import (
 from toothseg.nets.augment import FeatureAugmenter, coord_columns
 from toothseg.nets.evaluate import evaluate_sets, summarize
 from toothseg.nets.models import MLP, build_net
+from toothseg.nets.recipe import train_variant
 from toothseg.synth import make_arch
 
 torch.set_num_threads(1)
@@ -77,7 +78,7 @@ def test_table1_architecture() -> None:
 def test_ignored_columns_do_not_matter() -> None:
     lo, hi = coord_columns()
     assert hi - lo == 7
-    net = build_net("cnn", 17, (lo, hi)).eval()
+    net = build_net("cnn", 17, ((lo, hi),)).eval()
     x = torch.randn(4, 600)
     y = x.clone()
     y[:, lo:hi] = torch.randn(4, hi - lo) * 100
@@ -365,3 +366,25 @@ def test_cli_train_with_a_reviewed_folder(tmp_path, capsys) -> None:
     assert main(["train", "--data", str(data), "--data", str(reviewed), "--out", str(tmp_path / "m4")]) == 2
     assert "reviewed copy of the val/test scan synth/003_lower.ply" in capsys.readouterr().err
     assert main(["train", "--data", str(data), "--data", str(tmp_path), "--out", str(tmp_path / "m3")]) == 2
+
+
+def test_a_model_without_blocks_names_what_it_reads(arch_sets, tmp_path) -> None:
+    """Dropped blocks are saved as zero-mask runs, read back as the blocks the model reads (what
+    segmenting computes), and the older one-range ``ignore`` still loads."""
+    _, _, norm = arch_sets
+    ignore = block_ranges(["AGD", "SDF", "DMS"])
+    nets = {"teeth": build_net("mlp", 2, ignore).eval(), "type": build_net("mlp", 8, ignore).eval()}
+    d = save_model(NetBundle("nn", nets, norm), tmp_path / "m")
+    meta = json.loads((d / "meta.json").read_text())
+    assert meta["tasks"]["teeth"]["ignore"] == [[382, 493]]  # AGD, SDF and DMS are neighbours
+    for inference in (False, True):
+        assert load_model(d, inference=inference).blocks == ("CUR", "PCA", "SC", "SI", "COORD")
+    meta["tasks"]["teeth"]["ignore"] = meta["tasks"]["type"]["ignore"] = [593, 600]  # as older models wrote it
+    (d / "meta.json").write_text(json.dumps(meta))
+    assert isinstance(load_model(d).nets["teeth"], MLP)
+
+
+def test_unknown_or_every_block_dropped_is_refused(tmp_path) -> None:
+    for drop, msg in ((["XYZ"], "unknown feature block"), ([b for b, _ in BLOCKS], "every feature block")):
+        with pytest.raises(InputError, match=msg):
+            train_variant(tmp_path / "no-data", tmp_path / "m", variant="nn", drop_blocks=drop)

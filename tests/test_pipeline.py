@@ -160,3 +160,27 @@ def test_a_model_directory_gives_every_file(tmp_path: Path, arch) -> None:
         out = seg.segment(arch.mesh)
         assert seg.arch.crown_weight == 5.0 and seg.review.threshold_ == -1.0 and seg.crowns.n_points == 256
         assert out.needs_review  # every doubt is over a threshold of -1
+
+
+def test_described_faces_subset_keeps_the_labels(monkeypatch, arch, result) -> None:
+    """With ``feature_spacing`` the networks see a Poisson-disc subset and then the disputed faces
+    only (4,983 of 8,803 faces); the labels stay those of every face described (99.96 % of the area
+    when this was written)."""
+    from toothseg.features import FaceFeatures
+
+    rows: list[int] = []
+    call = FaceFeatures.__call__
+    monkeypatch.setattr(FaceFeatures, "__call__", lambda self, faces=None: rows.append(
+        self.mesh.n_faces if faces is None else len(faces)) or call(self, faces))
+    seg = Segmenter(feature_spacing=0.8).segment(arch.mesh)
+    assert len(rows) == 2 and sum(rows) < 0.8 * arch.mesh.n_faces
+    assert seg.teeth == result.teeth
+    assert np.average(seg.labels == result.labels, weights=arch.mesh.face_areas) > 0.98
+
+
+def test_disputed_faces() -> None:
+    from toothseg.pipeline import disputed
+
+    teeth = np.array([[0, 0, 0], [0, 1, 1], [1, 1, 1], [1, 1, 1]])
+    types = np.array([[3, 5, 7], [0, 2, 2], [2, 2, 2], [2, 2, 3]])
+    assert disputed(teeth, types).tolist() == [False, True, False, True]

@@ -129,8 +129,10 @@ def _parser() -> argparse.ArgumentParser:
                         "cut through the gingiva; the crown network sees those crops' crowns too); default none")
     t.add_argument("--no-feature-augment", action="store_true",
                    help="train without the feature-space augmentation (mirror, frame error, scale, noise): the ablation")
-    t.add_argument("--no-coord", action="store_true",
-                   help="train the face networks without the COORD block (the face's position): the paper's ablation")
+    t.add_argument("--drop-blocks", nargs="+", default=[], metavar="BLOCK",
+                   help="train the face networks without these feature blocks (CUR PCA SC AGD SDF DMS SI COORD; "
+                        "COORD, the face's position, is the paper's ablation); segmenting with the model then skips "
+                        "computing them")
     t.add_argument("--crown-epochs", type=_positive, default=30, help="epochs of the crown network (default 30)")
     t.add_argument("--only-crowns", action="store_true",
                    help="keep the face networks already in --out; refit the chain model and train the crown network")
@@ -401,7 +403,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     opts += ["--sources", *args.sources] if args.sources is not None else []
     opts += ["--augment", *args.augment] if args.augment else []
     opts += ["--no-feature-augment"] if args.no_feature_augment else []
-    opts += ["--no-coord"] if args.no_coord else []
+    opts += ["--drop-blocks", *args.drop_blocks] if args.drop_blocks else []
     opts += ["--crown-epochs", str(args.crown_epochs)] if args.crown_epochs != 30 else []
     opts += ["--only-crowns"] if args.only_crowns else []
     command = "toothseg train " + shlex.join(opts)
@@ -413,7 +415,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             args.data, args.out, variant=args.variant, cache_dir=args.cache, epochs=args.epochs,
             faces_per_scan=args.faces_per_scan, resume=args.resume, seed=args.seed, command=command,
             sources=args.sources, augment=args.augment, feature_augment=not args.no_feature_augment,
-            coord=not args.no_coord,
+            drop_blocks=args.drop_blocks,
         )
     fit_arch_model(args.data, sources=args.sources, atypical="atypical" in args.augment, seed=args.seed).save(
         args.out / ARCH_FILE)  # the numbering's statistics, same scans (and atypical variants)

@@ -324,12 +324,11 @@ def canonical_frame(mesh: Mesh, **params) -> Frame:
 
 def _palate_coverage(mesh: Mesh, crown: np.ndarray) -> float:
     """Share of the crown layer's convex hull (seen along z) that the surface covers."""
-    from matplotlib.path import Path as _Path
     from scipy.spatial import ConvexHull
 
     c = mesh.face_centroids
     xy = c[crown, :2]
-    hull = _Path(xy[ConvexHull(xy).vertices])
+    hull = xy[ConvexHull(xy).vertices]  # counter-clockwise
     cell = max(1.0, 2.0 * float(np.median(mesh.edge_lengths)))
     lo = xy.min(axis=0)
     shape = np.ceil((xy.max(axis=0) - lo) / cell).astype(np.int64) + 1
@@ -340,7 +339,9 @@ def _palate_coverage(mesh: Mesh, crown: np.ndarray) -> float:
     occupied[ij[ok, 0], ij[ok, 1]] = True
     gi, gj = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
     centres = lo + (np.stack([gi.ravel(), gj.ravel()], axis=1) + 0.5) * cell
-    inside = hull.contains_points(centres)
+    edge = np.roll(hull, -1, axis=0) - hull
+    rel = centres[:, None, :] - hull[None, :, :]
+    inside = (edge[None, :, 0] * rel[..., 1] - edge[None, :, 1] * rel[..., 0] > 0).all(axis=1)
     return float(occupied.ravel()[inside].mean()) if inside.any() else 0.0
 
 

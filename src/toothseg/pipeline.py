@@ -15,19 +15,20 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .crowns import CrownClassifier, load_crown_model, recover_crowns
 from .doubt import ReviewModel, load_review_model, scan_signals
 from .errors import InputError
 from .fdi import Jaw, fdi_from, left_sign
-from .features import compute_features
+from .features import FaceFeatures, poisson_select
 from .graphcut import LabelOptimizer
 from .mesh import Mesh
 from .nets import NetBundle, load_model, predict_proba
 from .numbering import ArchModel, load_arch_model, number_teeth
 from .orient import Frame, JawDetector, canonical_frame, resolve_jaw
 from .refine import refine_full_resolution
-from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, backproject
+from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, backproject, carry
 from .teeth import fdi_probabilities
 from .validate import check_scan
 
@@ -80,6 +81,10 @@ class Segmentation:
                                      if k in found}}
 
 
+FEATURE_NEIGHBOURS = 3
+"""Described faces whose probabilities a face takes with ``feature_spacing`` (inverse-distance weighted)."""
+
+
 class Segmenter:
     """Segment and number a dental scan.
 
@@ -105,6 +110,10 @@ class Segmenter:
     pre_decimate : scans above this many × ``target_faces`` are first brought down to that many by
         a plain quadric collapse (:meth:`toothseg.simplify.Simplifier.pre_decimated`; large scans
         only, not exact), which the orientation and the simplification then start from; None: off.
+    feature_spacing : the features and networks describe first a Poisson-disc subset of the networks'
+        mesh's faces, centroids this many mm apart; every face takes the inverse-distance-weighted
+        probabilities of its ``FEATURE_NEIGHBOURS`` nearest described faces, and the faces where those
+        disagree (:func:`disputed`: near a boundary) are described too (not exact); None: every face.
     """
 
     def __init__(
@@ -120,6 +129,7 @@ class Segmenter:
         crowns: CrownClassifier | str | Path | bool | None = None,
         review: ReviewModel | str | Path | None = None,
         pre_decimate: float | None = DEFAULT_PRE_DECIMATE,
+        feature_spacing: float | None = None,
     ) -> None:
         self.model = model
         #: where every file of the model is read from (networks, arch, crowns, review): the directory
@@ -135,6 +145,7 @@ class Segmenter:
         self.crowns = crowns
         self.review = review
         self.pre_decimate = pre_decimate
+        self.feature_spacing = feature_spacing
 
     def _bundle(self) -> NetBundle:
         if not isinstance(self.model, NetBundle):
@@ -247,7 +258,9 @@ class Segmenter:
             stages["refined"] = labels
         conf = probs_full[np.arange(full.n_faces), np.searchsorted(classes, labels).clip(0, len(classes) - 1)]
         step("done")
-        timings = {a[0]: b[1] - a[1] for a, b in zip(marks, marks[1:])}
+        timings: dict[str, float] = {}
+        for (name, t0), (_, t1) in zip(marks, marks[1:]):
+            timings[name] = timings.get(name, 0.0) + t1 - t0
         return Segmentation(labels.astype(np.int64), conf, jaw_, frame, small.n_faces, stages, timings, notes,
                             jaw_probability=num.p_jaw, scan_confidence=num.confidence, doubt=doubt,
                             needs_review=doubt > review.threshold_,
@@ -264,11 +277,33 @@ class Segmenter:
         networks' mesh and its teeth/gingiva (F, 2) and tooth-type (F, 8) probabilities."""
         step("simplify")
         small = self._simplifier().network_mesh(mesh)
-        step("features")
-        feats = compute_features(small)
-        step("networks")
-        p_teeth, p_type = predict_proba(self._bundle(), small, feats, self.min_tooth_prob)
+        bundle = self._bundle()
+        feats = FaceFeatures(small, bundle.blocks, bundle.feature_version)
+
+        def described(faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            step("features")
+            f = feats(faces)
+            step("networks")
+            return predict_proba(bundle, small, f, self.min_tooth_prob, faces)
+
+        if self.feature_spacing is None:
+            return (small, *described(None))
+        c = small.face_centroids
+        first = poisson_select(c, self.feature_spacing)
+        q_teeth, q_type = described(first)
+        _, near = cKDTree(c[first]).query(c, k=FEATURE_NEIGHBOURS, workers=-1)
+        p_teeth, p_type = (carry(c[first], c, q, FEATURE_NEIGHBOURS).astype(np.float32) for q in (q_teeth, q_type))
+        second = np.setdiff1d(np.flatnonzero(disputed(q_teeth.argmax(1)[near], q_type.argmax(1)[near])), first)
+        if len(second):
+            p_teeth[second], p_type[second] = described(second)
         return small, p_teeth, p_type
+
+
+def disputed(teeth: np.ndarray, types: np.ndarray) -> np.ndarray:
+    """(F,) whether the described faces nearest each face disagree: on teeth/gingiva (``teeth``
+    (F, K), their argmaxes), or, all being teeth, on the tooth type (``types`` (F, K))."""
+    apart = (teeth != teeth[:, :1]).any(axis=1)
+    return apart | ((teeth == 1).all(axis=1) & (types != types[:, :1]).any(axis=1))
 
 
 #: a frame whose teeth sit less than this (mm) above its gingiva (:func:`crown_lift`) is tried the

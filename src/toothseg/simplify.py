@@ -44,7 +44,7 @@ from .mesh import Mesh
 
 __all__ = [
     "DEFAULT_TARGET_FACES", "DEFAULT_PRE_DECIMATE", "REGION_WEIGHTS", "Simplifier", "simplify", "qem_decimate",
-    "subdivide", "upsample", "backproject", "quality_from_weights",
+    "subdivide", "upsample", "backproject", "carry", "quality_from_weights",
 ]
 
 DEFAULT_TARGET_FACES = 16_000
@@ -216,19 +216,27 @@ def simplify(mesh: Mesh, codes: np.ndarray | None = None, **params) -> Mesh:
 
 
 def backproject(simplified_mesh: Mesh, original_mesh: Mesh, face_values: np.ndarray, k: int = 1) -> np.ndarray:
-    """Values of ``simplified_mesh``'s faces carried to every face of ``original_mesh`` (4.5).
-
-    Nearest neighbours on face centroids. ``face_values`` is (F_s,) or (F_s, C): integer values
-    (labels) take the vote of the ``k`` nearest faces weighted by inverse distance; float values
-    (class probabilities) their inverse-distance-weighted mean. With ``k=1`` both are the nearest
-    face's value. Works in either direction (e.g. to carry ground truth onto a simplified mesh).
-    """
-    vals = np.asarray(face_values)
-    if len(vals) != simplified_mesh.n_faces:
+    """Values of ``simplified_mesh``'s faces carried to every face of ``original_mesh`` (4.5):
+    :func:`carry` from face centroids to face centroids. Works in either direction (e.g. to carry
+    ground truth onto a simplified mesh)."""
+    if len(face_values) != simplified_mesh.n_faces:
         raise ValueError("one value per face of the simplified mesh is needed")
-    k = max(1, min(int(k), simplified_mesh.n_faces))
-    tree = cKDTree(simplified_mesh.face_centroids)
-    dist, idx = tree.query(original_mesh.face_centroids, k=k, workers=-1)
+    return carry(simplified_mesh.face_centroids, original_mesh.face_centroids, face_values, k)
+
+
+def carry(points: np.ndarray, to: np.ndarray, values: np.ndarray, k: int = 1) -> np.ndarray:
+    """Values at ``points`` (P, 3) carried to the points ``to`` (N, 3) by their nearest neighbours.
+
+    ``values`` is (P,) or (P, C): integer values (labels) take the vote of the ``k`` nearest points
+    weighted by inverse distance; float values (class probabilities) their inverse-distance-weighted
+    mean. With ``k=1`` both are the nearest point's value.
+    """
+    vals = np.asarray(values)
+    if len(vals) != len(points):
+        raise ValueError("one value per point is needed")
+    k = max(1, min(int(k), len(points)))
+    tree = cKDTree(points)
+    dist, idx = tree.query(to, k=k, workers=-1)
     if k == 1:
         return vals[idx]
     w = 1.0 / np.maximum(dist, 1e-9)

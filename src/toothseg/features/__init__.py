@@ -20,28 +20,32 @@ The input mesh must already be in the canonical frame (only COORD depends on it)
 column is documented in ``docs/FEATURES.md`` and in its module; :func:`feature_names` names
 them. :func:`to_images` packs a row into a 20 x 30 image row-major, i.e. the vector order
 itself: blocks are contiguous and inside each block the scale (or bin) index runs fastest.
-Bump ``FEATURE_VERSION`` whenever any block changes: it keys :class:`FeatureCache`.
+Bump ``FEATURE_VERSION`` whenever any block changes: it keys :class:`FeatureCache`, and a model
+records the version it was trained on. ``VERSIONS`` lists those still computed (version 1: AGD
+on the whole mesh; 2: AGD on the surface decimated to 4,000 faces, :mod:`.geodesic`).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
 from ..mesh import Mesh
 from . import coords, curvature, geodesic, pca, sdf, shape_context, spin_image
-from ._local import surface_sample
+from ._local import SurfaceSample, poisson_select, surface_sample
 from .cache import FeatureCache
 from .normalize import FeatureNormalizer, fit_normalizer
 
 __all__ = [
-    "FEATURE_VERSION", "BLOCKS", "N_FEATURES", "IMAGE_SHAPE", "block_slices", "feature_names",
-    "compute_features", "to_images", "FeatureCache", "FeatureNormalizer", "fit_normalizer",
+    "FEATURE_VERSION", "VERSIONS", "BLOCKS", "N_FEATURES", "IMAGE_SHAPE", "block_slices", "feature_names", "block_ranges",
+    "blocks_read", "FaceFeatures", "compute_features", "poisson_select", "to_images", "FeatureCache", "FeatureNormalizer", "fit_normalizer",
 ]
 
-FEATURE_VERSION = "1"
+FEATURE_VERSION = "2"
+VERSIONS: dict[str, int | None] = {"1": None, "2": geodesic.SURFACE_FACES}
+"""Feature versions still computed, each with the faces of the surface its AGD distances are taken on."""
 BLOCKS: tuple[tuple[str, int], ...] = (
     ("CUR", curvature.DIM),
     ("PCA", pca.DIM),
@@ -66,6 +70,22 @@ def block_slices() -> dict[str, slice]:
     return out
 
 
+def block_ranges(blocks: Iterable[str]) -> tuple[tuple[int, int], ...]:
+    """The ``(start, stop)`` column ranges of ``blocks`` in the 600-vector, in vector order
+    (a :class:`ValueError` names an unknown block)."""
+    sl, wanted = block_slices(), set(blocks)
+    unknown = sorted(wanted - set(sl))
+    if unknown:
+        raise ValueError(f"unknown feature block {', '.join(unknown)} (known: {', '.join(sl)})")
+    return tuple((sl[b].start, sl[b].stop) for b, _ in BLOCKS if b in wanted)
+
+
+def blocks_read(mask: np.ndarray) -> tuple[str, ...]:
+    """The blocks a network reads: those with a nonzero input-mask column (``mask`` (600,))."""
+    m = np.asarray(mask).reshape(-1) != 0
+    return tuple(b for b, s in block_slices().items() if m[s].any())
+
+
 def feature_names() -> list[str]:
     """The 600 column names, e.g. ``CUR.k1.r1``, ``SC.normal.r3.d0.a0``, ``COORD.abs_phi``."""
     return [
@@ -74,37 +94,80 @@ def feature_names() -> list[str]:
     ]
 
 
-def compute_features(mesh: Mesh, timings: dict[str, float] | None = None) -> np.ndarray:
-    """(F, 600) float32 features of a mesh in the canonical frame (Sec. 4.2).
+class FaceFeatures:
+    """The features (Sec. 4.2) of any faces of one mesh in the canonical frame, of feature ``version``
+    (one of :data:`VERSIONS`: a model's own), one call per set of query faces.
 
-    ``timings``, if given, receives the seconds spent per stage (``sample`` is the shared
-    surface sample of the neighbourhood blocks; ``SDF+DMS`` share their rays).
+    ``blocks`` (None: all) are the blocks computed; the columns of the others are zero (a model
+    that does not read a block, :func:`blocks_read`, need not pay for it). What the queries share
+    is computed once, at the first call that needs it: the surface sample of the neighbourhood
+    blocks, AGD's vertex statistics, and the per-mesh normalisation of SDF and DMS, taken over the
+    first call's faces (so a row equals the whole mesh's when the first call describes every face).
+    ``timings``, if given, receives the seconds spent per stage, summed over calls (``sample`` is
+    the surface sample; ``SDF+DMS`` share their rays).
     """
-    out = np.empty((mesh.n_faces, N_FEATURES), dtype=np.float32)
-    if mesh.n_faces == 0:
-        return out
-    sl = block_slices()
-    clock = timings if timings is not None else {}
 
-    def timed(name: str, fn: Callable[[], object]) -> object:
+    def __init__(
+        self, mesh: Mesh, blocks: Iterable[str] | None = None, version: str = FEATURE_VERSION,
+        timings: dict[str, float] | None = None,
+    ) -> None:
+        if version not in VERSIONS:
+            raise ValueError(f"unknown feature version {version!r} (computed: {', '.join(VERSIONS)})")
+        block_ranges(blocks if blocks is not None else ())  # an unknown name fails here
+        self.mesh, self.version = mesh, version
+        self.blocks = {b for b, _ in BLOCKS} if blocks is None else {b for b, _ in BLOCKS if b in set(blocks)}
+        self.timings = timings if timings is not None else {}
+        self._sample: SurfaceSample | None = None
+        self._agd: geodesic.VertexStatistics | None = None
+        self._sdf_reference: np.ndarray | None = None
+
+    def _timed(self, name: str, fn: Callable[[], object]) -> object:
         t0 = time.perf_counter()
         res = fn()
-        clock[name] = clock.get(name, 0.0) + time.perf_counter() - t0
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
         return res
 
-    smp = timed("sample", lambda: surface_sample(mesh))
-    out[:, sl["CUR"]] = timed("CUR", lambda: curvature.compute(mesh, smp))
-    out[:, sl["PCA"]] = timed("PCA", lambda: pca.compute(mesh, smp))
-    out[:, sl["SC"]] = timed("SC", lambda: shape_context.compute(mesh, smp))
-    out[:, sl["AGD"]] = timed("AGD", lambda: geodesic.compute(mesh))
-    out[:, sl["SDF"]], out[:, sl["DMS"]] = timed("SDF+DMS", lambda: sdf.compute(mesh))
-    out[:, sl["SI"]] = timed("SI", lambda: spin_image.compute(mesh, smp))
-    out[:, sl["COORD"]] = timed("COORD", lambda: coords.compute(mesh))
-    bad = ~np.isfinite(out).all(axis=0)
-    if bad.any():
-        names = feature_names()
-        raise ValueError(f"non-finite features: {', '.join(names[i] for i in np.flatnonzero(bad)[:5])}")
-    return out
+    def __call__(self, faces: np.ndarray | None = None) -> np.ndarray:
+        """(Q, 600) float32 rows of the query ``faces`` (None: every face), in their order."""
+        mesh, want, sl = self.mesh, self.blocks, block_slices()
+        rows = mesh.n_faces if faces is None else len(faces)
+        out = np.zeros((rows, N_FEATURES), dtype=np.float32)
+        if rows == 0 or not want:
+            return out
+        local = {"CUR": curvature.compute, "PCA": pca.compute, "SC": shape_context.compute, "SI": spin_image.compute}
+        if want & set(local) and self._sample is None:
+            self._sample = self._timed("sample", lambda: surface_sample(mesh))
+        for name, fn in local.items():
+            if name in want:
+                out[:, sl[name]] = self._timed(name, lambda: fn(mesh, self._sample, faces))
+        if "AGD" in want:
+            if self._agd is None:
+                self._agd = self._timed("AGD", lambda: geodesic.VertexStatistics(mesh, VERSIONS[self.version]))
+            out[:, sl["AGD"]] = self._timed("AGD", lambda: self._agd.faces(faces))
+        if want & {"SDF", "DMS"}:
+            out[:, sl["SDF"]], out[:, sl["DMS"]] = self._timed("SDF+DMS", lambda: self._sdf(faces))
+        if "COORD" in want:
+            out[:, sl["COORD"]] = self._timed("COORD", lambda: coords.compute(mesh, faces))
+        bad = ~np.isfinite(out).all(axis=0)
+        if bad.any():
+            names = feature_names()
+            raise ValueError(f"non-finite features: {', '.join(names[i] for i in np.flatnonzero(bad)[:5])}")
+        return out
+
+    def _sdf(self, faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        raw = sdf.raw_values(self.mesh, faces)
+        if self._sdf_reference is None:
+            self._sdf_reference = raw
+        return sdf.normalised(raw, self._sdf_reference)
+
+
+def compute_features(
+    mesh: Mesh, timings: dict[str, float] | None = None, blocks: Iterable[str] | None = None,
+    faces: np.ndarray | None = None, version: str = FEATURE_VERSION,
+) -> np.ndarray:
+    """(Q, 600) float32 features of the query ``faces`` (None: all) of a mesh in the canonical frame:
+    one call of :class:`FaceFeatures` (SDF and DMS normalised over the queries)."""
+    return FaceFeatures(mesh, blocks, version, timings)(faces)
 
 
 def to_images(feats: np.ndarray) -> np.ndarray:

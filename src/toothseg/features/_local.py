@@ -27,6 +27,7 @@ from ..mesh import Mesh
 
 __all__ = [
     "SAMPLE_SPACING_MM", "SurfaceSample", "surface_sample", "poisson_select", "build_grid", "ball", "shell_offset", "tangent_frames",
+    "query_faces",
 ]
 
 SAMPLE_SPACING_MM = 0.5
@@ -141,6 +142,14 @@ class SurfaceSample:
     points: np.ndarray  # (S, 3) area-weighted cluster centroids, mm
     normals: np.ndarray  # (S, 3) unit area-weighted cluster normals
     areas: np.ndarray  # (S,) cluster areas, mm^2
+
+
+def query_faces(mesh: Mesh, faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroids, unit normals and first corners of the query faces ``faces`` (None: every face):
+    what a neighbourhood block sees of the faces it describes (the sample stays the whole surface)."""
+    f = mesh.faces if faces is None else mesh.faces[faces]
+    pick = (lambda a: a) if faces is None else (lambda a: a[faces])
+    return pick(mesh.face_centroids), pick(mesh.face_normals), mesh.vertices[f[:, 0]]
 
 
 def surface_sample(mesh: Mesh, spacing: float = SAMPLE_SPACING_MM) -> SurfaceSample:

@@ -69,6 +69,6 @@ class FeatureCache:
             self.hits += 1
             return feats
         self.misses += 1
-        feats = compute_features(mesh)
+        feats = compute_features(mesh, version=self.version)
         self.put(mesh, feats)
         return feats

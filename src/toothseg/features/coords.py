@@ -28,9 +28,9 @@ def names() -> list[str]:
     return [f"COORD.{q}" for q in QUANTITIES]
 
 
-def compute(mesh: Mesh) -> np.ndarray:
-    """(F, 7) float32 COORD block."""
-    x, y, z = mesh.face_centroids.T
+def compute(mesh: Mesh, faces: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 7) float32 COORD block of the query ``faces`` (None: all)."""
+    x, y, z = (mesh.face_centroids if faces is None else mesh.face_centroids[faces]).T
     rho = np.sqrt(x * x + y * y + z * z)
     theta = np.arccos(np.clip(np.divide(z, rho, out=np.ones_like(z), where=rho > 0), -1.0, 1.0))
     phi = np.arctan2(x, y)

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, shell_offset, surface_sample, tangent_frames
+from ._local import SurfaceSample, ball, build_grid, query_faces, shell_offset, surface_sample, tangent_frames
 
 __all__ = ["RADII_MM", "QUANTITIES", "DIM", "names", "compute"]
 
@@ -77,12 +77,14 @@ def _moments(start, order, lo, cell, dims, cd, nd, ad, c, n, t1, t2, radii):  # 
 
 
 def principal_curvatures(
-    mesh: Mesh, sample: SurfaceSample | None = None, radii: tuple[float, ...] = RADII_MM
+    mesh: Mesh, sample: SurfaceSample | None = None, radii: tuple[float, ...] = RADII_MM,
+    faces: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(k1, k2, normal_dev)``, each (F, len(radii)), from the normal-variation fit above."""
+    """``(k1, k2, normal_dev)``, each (Q, len(radii)) for the query ``faces`` (None: all), from the
+    normal-variation fit above."""
     smp = sample if sample is not None else surface_sample(mesh)
-    c, n = mesh.face_centroids, mesh.face_normals
-    t1, t2 = tangent_frames(n, mesh.vertices[mesh.faces[:, 0]] - c)
+    c, n, corner = query_faces(mesh, faces)
+    t1, t2 = tangent_frames(n, corner - c)
     r = np.asarray(radii, dtype=np.float64)
     grid = build_grid(smp.points, r[-1])
     m = np.cumsum(_moments(*grid, smp.points, smp.normals, smp.areas, c, n, t1, t2, r), axis=1)  # annuli -> balls
@@ -100,9 +102,10 @@ def principal_curvatures(
     return half_tr + disc, half_tr - disc, dev
 
 
-def compute(mesh: Mesh, sample: SurfaceSample | None = None) -> np.ndarray:
-    """(F, 64) float32 CUR block, column ``8*q + s`` (quantity q of ``QUANTITIES``, scale s)."""
-    k1, k2, dev = principal_curvatures(mesh, sample)
+def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 64) float32 CUR block of the query ``faces`` (None: all), column ``8*q + s`` (quantity q
+    of ``QUANTITIES``, scale s)."""
+    k1, k2, dev = principal_curvatures(mesh, sample, faces=faces)
     feats = [
         k1,
         k2,

@@ -9,7 +9,10 @@ and has no ties to break; about 230 sources on a 4,000 mm^2 jaw scan), each weig
 the faces nearest to it (its Euclidean Voronoi cell). Geodesic
 distances come from the heat method (Crane et al. 2013, potpourri3d), one solve per source.
 Sources only count for vertices of their own connected component; every component gets at
-least one source.
+least one source. The distances are taken on the surface decimated to ``SURFACE_FACES`` = 4,000
+faces (plain quadric collapse) and the statistics carried to the mesh's vertices from the 3 nearest
+of its vertices: AGD varies slowly over the surface, and on a 16k-face scan this is 0.05–0.1 s
+against 0.3–0.5 s for 265 solves on the whole mesh (docs/RESULTS.md, "Speed").
 
 The 15 features, in mm, per vertex and then averaged over each face's three corners
 (``QUANTITIES``): the weighted mean ``(E d^p)^(1/p)`` for p = 1, 2, 4; the weighted
@@ -26,11 +29,15 @@ from numba import njit, prange
 from scipy.spatial import cKDTree
 
 from ..mesh import Mesh
+from ..simplify import carry, qem_decimate
 from ._local import poisson_select
 
-__all__ = ["SOURCE_SPACING_MM", "PERCENTILES", "QUANTITIES", "DIM", "names", "sources", "compute"]
+__all__ = ["SOURCE_SPACING_MM", "SURFACE_FACES", "PERCENTILES", "QUANTITIES", "DIM", "names", "sources",
+           "VertexStatistics", "compute"]
 
 SOURCE_SPACING_MM = 4.0
+SURFACE_FACES = 4000
+"""Faces of the surface the distances are taken on (a finer mesh is decimated to it; RESULTS.md "Speed")."""
 PERCENTILES = (5, 10, 20, 30, 40, 50, 60, 70, 80, 90, 95)
 QUANTITIES = ("mean", "rms", "l4", *(f"p{p}" for p in PERCENTILES), "max")
 DIM = len(QUANTITIES)
@@ -182,17 +189,43 @@ def _weighted_stats(d: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out
 
 
-def compute(mesh: Mesh) -> np.ndarray:
-    """(F, 15) float32 AGD block, columns in ``QUANTITIES`` order."""
-    src = sources(mesh)
-    comp = _vertex_components(mesh)
-    _, owner = cKDTree(mesh.vertices[src]).query(mesh.face_centroids)
-    area = np.bincount(owner, weights=mesh.face_areas, minlength=len(src))
-    solver = pp3d.MeshHeatMethodDistanceSolver(mesh.vertices, mesh.faces)
-    d = np.stack([solver.compute_distance(int(s)) for s in src], axis=1)  # (V, K)
-    same = comp[:, None] == comp[src][None, :]
-    w = np.where(same, np.maximum(area, 1e-12)[None, :], 0.0)
-    w /= np.maximum(w.sum(axis=1, keepdims=True), 1e-30)
-    d = np.where(same & np.isfinite(d), d, 0.0)
-    per_vertex = _weighted_stats(d, w)
-    return per_vertex[mesh.faces].mean(axis=1).astype(np.float32)
+class VertexStatistics:
+    """The ``QUANTITIES`` of the vertices of ``mesh``, computed once per mesh and read for any
+    vertices (:meth:`at`). With ``surface_faces`` (None: never) a mesh of more faces takes them from
+    its QEM decimation to that many faces (:func:`toothseg.simplify.qem_decimate`), inverse-distance
+    weighted from the 3 nearest of its vertices; else the distances from every :func:`sources`
+    vertex (each weighted by its Voronoi area) are kept and the statistics taken per call."""
+
+    def __init__(self, mesh: Mesh, surface_faces: int | None = SURFACE_FACES) -> None:
+        self.mesh = mesh
+        self.coarse = None if surface_faces is None or mesh.n_faces <= surface_faces else qem_decimate(mesh, surface_faces)
+        surf = mesh if self.coarse is None else self.coarse
+        src = sources(surf)
+        comp = _vertex_components(surf)
+        _, owner = cKDTree(surf.vertices[src]).query(surf.face_centroids)
+        area = np.bincount(owner, weights=surf.face_areas, minlength=len(src))
+        solver = pp3d.MeshHeatMethodDistanceSolver(surf.vertices, surf.faces)
+        d = np.stack([solver.compute_distance(int(s)) for s in src], axis=1)  # (V, K)
+        same = comp[:, None] == comp[src][None, :]
+        w = np.where(same, np.maximum(area, 1e-12)[None, :], 0.0)
+        self._w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-30)
+        self._d = np.where(same & np.isfinite(d), d, 0.0)
+        self._coarse_stats = None if self.coarse is None else _weighted_stats(self._d, self._w)
+
+    def at(self, vertices: np.ndarray) -> np.ndarray:
+        """(U, 15) statistics at the mesh's ``vertices``."""
+        if self._coarse_stats is None:
+            return _weighted_stats(self._d[vertices], self._w[vertices])
+        return carry(self.coarse.vertices, self.mesh.vertices[vertices], self._coarse_stats, k=3)
+
+    def faces(self, faces: np.ndarray | None = None) -> np.ndarray:
+        """(Q, 15) float32 AGD block of the query ``faces`` (None: all): each face's corners averaged."""
+        corners = self.mesh.faces if faces is None else self.mesh.faces[faces]
+        used, at = np.unique(corners, return_inverse=True)
+        return self.at(used)[at.reshape(corners.shape)].mean(axis=1).astype(np.float32)
+
+
+def compute(mesh: Mesh, faces: np.ndarray | None = None, surface_faces: int | None = SURFACE_FACES) -> np.ndarray:
+    """(Q, 15) float32 AGD block of the query ``faces`` (None: all), columns in ``QUANTITIES`` order
+    (:class:`VertexStatistics` of ``surface_faces``)."""
+    return VertexStatistics(mesh, surface_faces).faces(faces)

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, shell_offset, surface_sample
+from ._local import SurfaceSample, ball, build_grid, query_faces, shell_offset, surface_sample
 
 __all__ = ["RADII_MM", "QUANTITIES", "DIM", "names", "compute"]
 
@@ -68,10 +68,10 @@ def _moments(start, order, lo, cell, dims, cd, ad, c, radii):  # pragma: no cove
     return out
 
 
-def compute(mesh: Mesh, sample: SurfaceSample | None = None) -> np.ndarray:
-    """(F, 48) float32 PCA block, column ``12*s + q``."""
+def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 48) float32 PCA block of the query ``faces`` (None: all), column ``12*s + q``."""
     smp = sample if sample is not None else surface_sample(mesh)
-    c, n = mesh.face_centroids, mesh.face_normals
+    c, n, _ = query_faces(mesh, faces)
     r = np.asarray(RADII_MM, dtype=np.float64)
     m = np.cumsum(_moments(*build_grid(smp.points, r[-1]), smp.points, smp.areas, c, r), axis=1)
     w = np.maximum(m[..., 0], 1e-30)

@@ -35,11 +35,11 @@ from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
 from ..mesh import Mesh
-from ._local import tangent_frames
+from ._local import query_faces, tangent_frames
 
 __all__ = [
     "CAP_MM", "RING_DEG", "SDF_CONES_DEG", "DMS_CONES_DEG", "NORMALISATIONS",
-    "SDF_DIM", "DMS_DIM", "sdf_names", "dms_names", "cast", "compute",
+    "SDF_DIM", "DMS_DIM", "sdf_names", "dms_names", "cast", "raw_values", "normalised", "compute",
 ]
 
 CAP_MM = 20.0
@@ -73,13 +73,14 @@ def _ray_pattern() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(gam), np.array(psi), np.array(ring)
 
 
-def cast(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-    """Ray lengths ``(F, R)`` in mm (misses and hits beyond the cap -> ``CAP_MM``) and ray angles ``(R,)``."""
+def cast(mesh: Mesh, faces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Ray lengths ``(Q, R)`` in mm from the query ``faces`` (None: all; misses and hits beyond the
+    cap -> ``CAP_MM``) and ray angles ``(R,)``."""
     gam, psi, _ = _ray_pattern()
-    c = mesh.face_centroids
-    n = mesh.face_normals.copy()
+    c, n, corner = query_faces(mesh, faces)
+    n = n.copy()
     n[np.linalg.norm(n, axis=1) == 0] = (0.0, 0.0, 1.0)  # degenerate faces: any direction
-    t1, t2 = tangent_frames(n, mesh.vertices[mesh.faces[:, 0]] - c)
+    t1, t2 = tangent_frames(n, corner - c)
     side = np.cos(psi)[None, :, None] * t1[:, None] + np.sin(psi)[None, :, None] * t2[:, None]
     dirs = -np.cos(gam)[None, :, None] * n[:, None] + np.sin(gam)[None, :, None] * side  # (F, R, 3)
     origin = mesh.vertices.min(axis=0)  # shift for float32 precision
@@ -105,19 +106,21 @@ def _shapira_mean(t: np.ndarray, w: np.ndarray) -> np.ndarray:
     return (ww * t).sum(axis=1) / ww.sum(axis=1)
 
 
-def _normalised(raw: np.ndarray) -> np.ndarray:
-    """(F, 6, C): the ``NORMALISATIONS`` of each column of ``raw`` (F, C)."""
-    med = np.median(raw, axis=0)
+def _normalised(raw: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(Q, 6, C): the ``NORMALISATIONS`` of each column of ``raw`` (Q, C), with the medians and
+    percentiles of the same columns of ``reference`` (the mesh's faces)."""
+    med = np.median(reference, axis=0)
     rel = raw / np.maximum(med, 1e-6)
-    lo, hi = np.percentile(raw, [1.0, 99.0], axis=0)
+    lo, hi = np.percentile(reference, [1.0, 99.0], axis=0)
     x = np.clip((raw - lo) / np.maximum(hi - lo, 1e-6), 0.0, 1.0)
     logs = [np.log1p(a * x) / np.log1p(a) for a in (1.0, 2.0, 4.0, 8.0)]
     return np.stack([raw, rel, *logs], axis=1)
 
 
-def compute(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-    """``(SDF (F, 72), DMS (F, 24))`` float32, in the column orders of the module docstring."""
-    t, gam = cast(mesh)
+def raw_values(mesh: Mesh, faces: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 16) the 12 SDF values (stat-major, cone fastest) and the 4 DMS values, in mm, of the
+    query ``faces`` (None: all)."""
+    t, gam = cast(mesh, faces)
     cosg = np.cos(gam)
     sdf = []
     for stat in SDF_STATS:
@@ -127,8 +130,22 @@ def compute(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
             sdf.append(_shapira_mean(tc, cosg[cols]) if stat == "mean" else np.median(tc, axis=1))
     ball = np.minimum(t / (2.0 * np.maximum(cosg, 1e-6))[None, :], CAP_MM)
     dms = [ball[:, _cone_columns(cone, gam)].min(axis=1) for cone in DMS_CONES_DEG]
-    f = len(t)
+    return np.stack(sdf + dms, axis=1)
+
+
+def normalised(raw: np.ndarray, reference: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(SDF (Q, 72), DMS (Q, 24))`` float32 from :func:`raw_values`, in the column orders of the
+    module docstring, normalised over ``reference`` (raw values of the mesh's faces; None: ``raw``)."""
+    ref = raw if reference is None else reference
+    n_sdf = len(SDF_STATS) * len(SDF_CONES_DEG)
+    f = len(raw)
     return (
-        _normalised(np.stack(sdf, axis=1)).reshape(f, SDF_DIM).astype(np.float32),
-        _normalised(np.stack(dms, axis=1)).reshape(f, DMS_DIM).astype(np.float32),
+        _normalised(raw[:, :n_sdf], ref[:, :n_sdf]).reshape(f, SDF_DIM).astype(np.float32),
+        _normalised(raw[:, n_sdf:], ref[:, n_sdf:]).reshape(f, DMS_DIM).astype(np.float32),
     )
+
+
+def compute(mesh: Mesh, faces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(SDF (Q, 72), DMS (Q, 24))`` float32 of the query ``faces`` (None: all), in the column
+    orders of the module docstring (normalised over the query faces)."""
+    return normalised(raw_values(mesh, faces))

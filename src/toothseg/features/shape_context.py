@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, surface_sample
+from ._local import SurfaceSample, ball, build_grid, query_faces, surface_sample
 
 __all__ = ["RADII_MM", "ANGLES", "N_DIST", "N_ANGLE", "DIM", "names", "compute"]
 
@@ -122,10 +122,10 @@ def _histograms(start, order, lo, cell, dims, cd, nd, ad, c, n, ratio2, fine):  
     return h
 
 
-def compute(mesh: Mesh, sample: SurfaceSample | None = None) -> np.ndarray:
-    """(F, 270) float32 SC block, column ``90*k + 30*s + 6*b + t``."""
+def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 270) float32 SC block of the query ``faces`` (None: all), column ``90*k + 30*s + 6*b + t``."""
     smp = sample if sample is not None else surface_sample(mesh)
-    c, n = mesh.face_centroids, mesh.face_normals
+    c, n, _ = query_faces(mesh, faces)
     r = np.asarray(RADII_MM, dtype=np.float64)
     grid = build_grid(smp.points, r[-1])
     ratio2 = np.rint((r / r[0]) ** 2).astype(np.int64)

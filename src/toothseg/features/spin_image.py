@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, surface_sample
+from ._local import SurfaceSample, ball, build_grid, query_faces, surface_sample
 
 __all__ = ["RADIUS_MM", "N_BINS", "DIM", "names", "compute"]
 
@@ -84,10 +84,10 @@ def _spin_images(start, order, lo, cell, dims, cd, ad, c, n, radius, nb):  # pra
     return img
 
 
-def compute(mesh: Mesh, sample: SurfaceSample | None = None) -> np.ndarray:
-    """(F, 100) float32 SI block, column ``10*row + col``."""
+def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 100) float32 SI block of the query ``faces`` (None: all), column ``10*row + col``."""
     smp = sample if sample is not None else surface_sample(mesh)
-    c, n = mesh.face_centroids, mesh.face_normals
+    c, n, _ = query_faces(mesh, faces)
     grid = build_grid(smp.points, RADIUS_MM * np.sqrt(2.0))
     img = _spin_images(*grid, smp.points, smp.areas, c, n, RADIUS_MM, N_BINS)
     return img.reshape(len(c), DIM).astype(np.float32)

@@ -66,18 +66,21 @@ def read_state_dict(path: str | Path) -> dict[str, np.ndarray]:
 
 
 class NumpyMLP:
-    """An eval-mode :class:`toothseg.nets.models.MLP` from its state dict: ``input_mask`` (600,),
-    then ``layers.K.weight``/``.bias`` of each Linear and ``layers.K.weight`` of each PReLU, in
+    """An eval-mode :class:`toothseg.nets.models.MLP` from its state dict: ``input_mask`` (600,; its
+    zero columns are dropped from the first layer), then ``layers.K.weight``/``.bias`` of each Linear and ``layers.K.weight`` of each PReLU, in
     the order of ``K``."""
 
     def __init__(self, state: dict[str, np.ndarray], n_classes: int) -> None:
         self.n_classes = n_classes
         self.input_mask = np.asarray(state["input_mask"], dtype=np.float32)
+        self.columns = np.flatnonzero(self.input_mask)  # masked-out columns never enter the product
         index = sorted({int(k.split(".")[1]) for k in state if k.startswith("layers.")})
         self.steps: list[tuple[str, tuple[np.ndarray, ...]]] = []
         for k in index:
             w, b = state[f"layers.{k}.weight"], state.get(f"layers.{k}.bias")
             if b is not None:
+                if not self.steps:
+                    w = w[:, self.columns] * self.input_mask[self.columns]
                 self.steps.append(("linear", (np.ascontiguousarray(w.T, dtype=np.float32), b.astype(np.float32))))
             else:
                 self.steps.append(("prelu", (w.astype(np.float32),)))
@@ -88,7 +91,7 @@ class NumpyMLP:
         """Softmax output for normalised features ``x`` (N, 600) → (N, n_classes) float32."""
         out = np.empty((len(x), self.n_classes), dtype=np.float32)
         for s in range(0, len(x), batch_size):
-            h = np.asarray(x[s : s + batch_size], dtype=np.float32).reshape(-1, len(self.input_mask)) * self.input_mask
+            h = np.asarray(x[s : s + batch_size], dtype=np.float32).reshape(-1, len(self.input_mask))[:, self.columns]
             for kind, p in self.steps:
                 if kind == "linear":
                     h = h @ p[0]

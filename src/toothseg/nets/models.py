@@ -16,20 +16,23 @@ from torch import nn
 
 from ..features import IMAGE_SHAPE, N_FEATURES
 
-__all__ = ["TableOneCNN", "MLP", "ARCHITECTURES", "build_net", "class_probabilities"]
+__all__ = ["Ignore", "TableOneCNN", "MLP", "ARCHITECTURES", "build_net", "class_probabilities"]
+
+Ignore = tuple[tuple[int, int], ...]
+"""Column ranges ``(start, stop)`` of the 600-vector a network zeroes (reads as absent)."""
 
 
 class _FaceNet(nn.Module):
-    """Common input handling: the 600-vector, with the columns ``ignore = (start, stop)`` zeroed
-    (how the Guo et al. variant of Table 3 goes without the COORD block). The mask is a buffer,
-    saved with the weights."""
+    """Common input handling: the 600-vector, with the column ranges ``ignore = ((start, stop), ...)``
+    zeroed (how the Guo et al. variant of Table 3 goes without the COORD block, and a model
+    without a feature block it does not pay for). The mask is a buffer, saved with the weights."""
 
-    def __init__(self, n_classes: int, ignore: tuple[int, int] | None = None) -> None:
+    def __init__(self, n_classes: int, ignore: Ignore = ()) -> None:
         super().__init__()
         self.n_classes = n_classes
         mask = torch.ones(N_FEATURES)
-        if ignore is not None:
-            mask[ignore[0] : ignore[1]] = 0.0
+        for start, stop in ignore:
+            mask[start:stop] = 0.0
         self.register_buffer("input_mask", mask)
 
     def _inputs(self, x: torch.Tensor) -> torch.Tensor:
@@ -43,7 +46,7 @@ class TableOneCNN(_FaceNet):
     20×30 image shrinks to 18×26, 16×24, 8×12, 6×10, 4×8, 2×4 (×128 = 1024 inputs to fc1).
     """
 
-    def __init__(self, n_classes: int, ignore: tuple[int, int] | None = None) -> None:
+    def __init__(self, n_classes: int, ignore: Ignore = ()) -> None:
         super().__init__(n_classes, ignore)
         self.features = nn.Sequential(
             nn.Conv2d(1, 16, (3, 5)), nn.PReLU(16),
@@ -73,7 +76,7 @@ class MLP(_FaceNet):
     output layer)."""
 
     def __init__(
-        self, n_classes: int, ignore: tuple[int, int] | None = None, hidden: tuple[int, ...] = (512, 256, 128)
+        self, n_classes: int, ignore: Ignore = (), hidden: tuple[int, ...] = (512, 256, 128)
     ) -> None:
         super().__init__(n_classes, ignore)
         layers: list[nn.Module] = []
@@ -92,9 +95,9 @@ class MLP(_FaceNet):
 ARCHITECTURES: dict[str, type[_FaceNet]] = {"cnn": TableOneCNN, "mlp": MLP}
 
 
-def build_net(arch: str, n_classes: int, ignore: tuple[int, int] | None = None) -> nn.Module:
+def build_net(arch: str, n_classes: int, ignore: Ignore = ()) -> nn.Module:
     """A fresh network of architecture ``arch`` ("cnn" = Table 1, "mlp" = Table 3 NN) that
-    ignores the feature columns ``ignore = (start, stop)``."""
+    ignores the feature column ranges ``ignore``."""
     if arch not in ARCHITECTURES:
         raise ValueError(f"unknown architecture {arch!r}; expected one of {sorted(ARCHITECTURES)}")
     return ARCHITECTURES[arch](n_classes, ignore)

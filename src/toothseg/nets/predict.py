@@ -17,12 +17,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError, reading
-from ..features import FEATURE_VERSION, N_FEATURES, FeatureNormalizer, compute_features
+from ..features import FEATURE_VERSION, N_FEATURES, VERSIONS, FeatureNormalizer, blocks_read, compute_features
 from ..mesh import Mesh
 from .inference import NumpyMLP, read_state_dict
 
 if TYPE_CHECKING:
     from torch import nn
+
+    from .models import Ignore
 
 __all__ = ["BUNDLED", "NetBundle", "default_model_dir", "save_model", "load_model", "teeth_type_probabilities", "predict_proba"]
 
@@ -39,6 +41,18 @@ class NetBundle:
     normalizer: FeatureNormalizer
     meta: dict = field(default_factory=dict)
     directory: Path | None = None
+
+    @property
+    def feature_version(self) -> str:
+        """The feature version the networks were trained on (:data:`toothseg.features.VERSIONS`)."""
+        return str(self.meta.get("feature_version", FEATURE_VERSION))
+
+    @property
+    def blocks(self) -> tuple[str, ...]:
+        """The feature blocks some network reads (:func:`toothseg.features.blocks_read`): the only
+        ones worth computing for this model."""
+        masks = [np.asarray(net.input_mask) for net in self.nets.values()]
+        return blocks_read(np.max(masks, axis=0)) if masks else ()
 
     def probabilities(self, feats: np.ndarray, normalized: bool = False) -> dict[str, np.ndarray]:
         """Softmax output of every network for features (F, 600) → task → (F, n_classes)."""
@@ -77,6 +91,21 @@ def model_file(model: str | Path | None, filename: str) -> Path | None:
     return None
 
 
+def _zero_runs(mask: np.ndarray) -> list[list[int]]:
+    """The ``[start, stop)`` runs of zero columns of an input mask (meta.json's ``ignore``)."""
+    z = np.concatenate([[0], (np.asarray(mask) == 0).astype(np.int8), [0]])
+    edges = np.flatnonzero(np.diff(z))
+    return [[int(a), int(b)] for a, b in zip(edges[::2], edges[1::2])]
+
+
+def _ignore(spec: list | None) -> Ignore:
+    """meta.json's ``ignore``: runs ``[[a, b], ...]``, or one ``[a, b]`` / null as older models wrote it."""
+    if not spec:
+        return ()
+    runs = [spec] if isinstance(spec[0], int) else spec
+    return tuple((int(a), int(b)) for a, b in runs)
+
+
 def save_model(bundle: NetBundle, directory: str | Path) -> Path:
     """Write ``bundle`` (torch networks) to ``directory`` (created); returns the directory."""
     import torch
@@ -88,11 +117,9 @@ def save_model(bundle: NetBundle, directory: str | Path) -> Path:
     tasks = {}
     for task, net in bundle.nets.items():
         torch.save(net.state_dict(), d / f"{task}.pt")
-        mask = net.input_mask.numpy()
-        off = np.flatnonzero(mask == 0)
-        ignore = [int(off[0]), int(off[-1]) + 1] if len(off) else None
         arch = next(name for name, cls in ARCHITECTURES.items() if isinstance(net, cls))
-        tasks[task] = {"arch": arch, "n_classes": net.n_classes, "ignore": ignore, "file": f"{task}.pt"}
+        tasks[task] = {"arch": arch, "n_classes": net.n_classes, "ignore": _zero_runs(net.input_mask.numpy()),
+                       "file": f"{task}.pt"}
     bundle.normalizer.save(d / "normalizer.npz")
     meta = dict(bundle.meta) | {"variant": bundle.variant, "feature_version": FEATURE_VERSION, "tasks": tasks}
     (d / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -119,10 +146,10 @@ def load_model(path: str | Path | None = None, inference: bool = False) -> NetBu
     with reading(meta_file):
         meta = json.loads(meta_file.read_text())
         variant, specs = str(meta["variant"]), meta["tasks"].items()
-    if meta.get("feature_version") != FEATURE_VERSION:
+    if meta.get("feature_version") not in VERSIONS:
         raise InputError(
             f"model in {d} was trained on feature version {meta.get('feature_version')!r}, but this toothseg "
-            f"computes feature version {FEATURE_VERSION!r}; retrain it with `toothseg train` on the current features"
+            f"computes feature versions {', '.join(VERSIONS)}; retrain it with `toothseg train` on the current features"
         )
     nets = {}
     with reading(meta_file):
@@ -139,8 +166,7 @@ def load_model(path: str | Path | None = None, inference: bool = False) -> NetBu
         from .models import build_net
 
         with reading(meta_file):
-            ignore = tuple(spec["ignore"]) if spec["ignore"] else None
-            net, weights = build_net(spec["arch"], spec["n_classes"], ignore), d / spec["file"]
+            net, weights = build_net(spec["arch"], spec["n_classes"], _ignore(spec["ignore"])), d / spec["file"]
         with reading(weights):
             net.load_state_dict(torch.load(weights, weights_only=True))
         nets[task] = net.eval()
@@ -162,18 +188,21 @@ def teeth_type_probabilities(probs: dict[str, np.ndarray]) -> tuple[np.ndarray, 
 
 
 def predict_proba(
-    model: NetBundle, mesh: Mesh, feats: np.ndarray | None = None, min_tooth_prob: float = 0.0
+    model: NetBundle, mesh: Mesh, feats: np.ndarray | None = None, min_tooth_prob: float = 0.0,
+    faces: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-face probabilities of both networks for ``mesh`` in the canonical frame (Sec. 4.1):
-    ``p_teeth`` (F, 2) = (gingiva, tooth) of TGCNN and ``p_type`` (F, 8) = tooth types 1–8 of
-    TTCNN (left and right merged; meaningful on tooth faces). ``feats`` are the raw
-    (unnormalised) 600-vectors of the faces when already computed.
+    ``p_teeth`` (Q, 2) = (gingiva, tooth) of TGCNN and ``p_type`` (Q, 8) = tooth types 1–8 of
+    TTCNN (left and right merged; meaningful on tooth faces), for the query ``faces`` (None: all
+    F faces). ``feats`` are the raw (unnormalised) 600-vectors of those faces when already computed.
 
     The hierarchy's second level only concerns tooth faces (Sec. 4.3.1): TTCNN runs on the faces
     whose tooth probability is at least ``min_tooth_prob``; the others get uniform types."""
-    f = compute_features(mesh) if feats is None else np.asarray(feats)
-    if f.shape != (mesh.n_faces, N_FEATURES):
-        raise InputError(f"features of shape {f.shape} for a mesh of {mesh.n_faces} faces")
+    f = (compute_features(mesh, blocks=model.blocks, faces=faces, version=model.feature_version)
+         if feats is None else np.asarray(feats))
+    rows = mesh.n_faces if faces is None else len(faces)
+    if f.shape != (rows, N_FEATURES):
+        raise InputError(f"features of shape {f.shape} for {rows} faces")
     if not {"teeth", "type"} <= set(model.nets):
         return teeth_type_probabilities(model.probabilities(f))
     x = model.normalizer.transform(np.asarray(f, dtype=np.float32))

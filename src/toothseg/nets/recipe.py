@@ -29,10 +29,10 @@ import torch
 
 from ..data import REVIEWED, Item, SharedDataset
 from ..errors import InputError
-from ..features import FeatureCache, FeatureNormalizer, fit_normalizer
+from ..features import BLOCKS, FeatureCache, FeatureNormalizer, block_ranges, fit_normalizer
 from ..mesh import Mesh
 from ..orient import canonical_frame
-from .augment import FeatureAugmenter, coord_columns
+from .augment import FeatureAugmenter
 from .meshaug import MESH_AUGMENTATIONS, variant_rng
 from .evaluate import evaluate_sets, summarize
 from .predict import NetBundle, save_model
@@ -197,7 +197,7 @@ def train_variant(
     sources: Sequence[str] | None = None,
     augment: Sequence[str] = (),
     feature_augment: bool = True,
-    coord: bool = True,
+    drop_blocks: Sequence[str] = (),
 ) -> NetBundle:
     """Train ``variant`` on the train split of ``data`` (one or more data folders: shared data,
     reviewed folders), select on its val split,
@@ -208,21 +208,28 @@ def train_variant(
     manifest sources trained and selected on (None: all; the source-transfer protocol leaves one out);
     ``augment`` the mesh-level variants added to every train scan (:data:`.meshaug.MESH_AUGMENTATIONS`);
     ``feature_augment`` False trains without :class:`.augment.FeatureAugmenter` (the ablation);
-    ``coord`` False trains without the COORD block (the face's position) whatever the variant says
-    (the paper's own ablation, Table 3)."""
+    ``drop_blocks`` the feature blocks the face networks go without (:data:`toothseg.features.BLOCKS`;
+    COORD, the face's position, is the paper's own ablation, Table 3, and the Guo variants'
+    default), which segmenting with the model then does not compute."""
     v = VARIANTS[variant]
-    v = replace(v, use_coord=v.use_coord and coord)
+    dropped = {*drop_blocks, *(() if v.use_coord else ("COORD",))}
+    try:
+        ignore = block_ranges(dropped)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    if len(dropped) == len(BLOCKS):
+        raise InputError("--drop-blocks: every feature block dropped; the networks would read nothing")
+    v = replace(v, use_coord="COORD" not in dropped)
     out = Path(out)
-    coords = coord_columns()
     entries = SharedDataset(data, split=("train", "val"), source=sources).entries
     scans = sorted(f"{e.split}:{e.source}:{e.file}" for e in entries) + [f"augment:{a}" for a in augment] \
-        + ([] if feature_augment else ["no-feature-augment"]) + ([] if v.use_coord else ["no-coord"])
+        + ([] if feature_augment else ["no-feature-augment"]) + [f"no-{b.lower()}" for b, _ in BLOCKS if b in dropped]
     data_id = hashlib.sha1("\n".join(scans).encode()).hexdigest()[:16]  # resume only on the same scans
 
     def trainer(task: str, features_augment: FeatureAugmenter | None = None) -> Trainer:
         return Trainer(
             task=task, arch=v.arch, epochs=epochs or EPOCHS[task], faces_per_scan=faces_per_scan,
-            balanced=v.balanced, class_weighted=v.class_weighted, ignore=None if v.use_coord else coords,
+            balanced=v.balanced, class_weighted=v.class_weighted, ignore=ignore,
             augment=features_augment, seed=seed, data_id=data_id, checkpoint=out / f"checkpoint_{task}.pt", resume=resume,
             log=log, progress=progress,
         )
@@ -254,7 +261,7 @@ def train_variant(
         "training_command": command,
         "git_commit": git_commit(), "seed": seed, "torch": torch.__version__, "threads": torch.get_num_threads(),
         "train_scans": len(train) // (1 + len(augment)), "mesh_augment": list(augment), "feature_augment": feature_augment,
-        "use_coord": v.use_coord,
+        "use_coord": v.use_coord, "blocks": [b for b, _ in BLOCKS if b not in dropped],
         "val_scans": len(val), "faces_per_scan": faces_per_scan,
         "sources": sorted({s.source for s in train}),
         "training": training, "total_seconds": time.perf_counter() - t_start,

@@ -25,7 +25,7 @@ from torch import nn
 from ..errors import InputError, reading
 from ..fdi import Jaw
 from ..labels import area_accuracy
-from .models import build_net, class_probabilities
+from .models import Ignore, build_net, class_probabilities
 from .tasks import TASKS
 
 __all__ = ["FaceSet", "Trainer"]
@@ -59,7 +59,7 @@ class Trainer:
     ``faces_per_scan`` faces drawn from each training scan per epoch; ``balanced`` draws them
     equally from every class present in the scan (else uniformly); ``class_weighted`` weights the
     cross-entropy by inverse class frequency over the training faces (WLF of Table 3);
-    ``ignore`` feature columns the network zeroes; ``augment`` a callable
+    ``ignore`` feature column ranges the network zeroes; ``augment`` a callable
     ``(feats, labels, rng) -> (feats, labels)`` applied to each epoch's draw; ``patience``
     epochs without a better validation accuracy before stopping; ``lr`` and ``lr_decay``
     (per epoch) of Adam; ``val_faces_per_scan`` size of the fixed validation sample per scan;
@@ -80,7 +80,7 @@ class Trainer:
         faces_per_scan: int = 2000,
         balanced: bool = True,
         class_weighted: bool = False,
-        ignore: tuple[int, int] | None = None,
+        ignore: Ignore = (),
         augment: Augment | None = None,
         batch_size: int = 256,
         lr: float = 1e-3,
@@ -95,7 +95,8 @@ class Trainer:
         progress: bool = True,
     ) -> None:
         self.task, self.arch, self.epochs, self.faces_per_scan = task, arch, epochs, faces_per_scan
-        self.balanced, self.class_weighted, self.ignore, self.augment = balanced, class_weighted, ignore, augment
+        self.balanced, self.class_weighted, self.augment = balanced, class_weighted, augment
+        self.ignore: Ignore = tuple((int(a), int(b)) for a, b in ignore)
         self.batch_size, self.lr, self.lr_decay, self.patience = batch_size, lr, lr_decay, patience
         self.val_faces_per_scan, self.seed, self.data_id = val_faces_per_scan, seed, data_id
         self.checkpoint, self.resume, self.log, self.progress = checkpoint, resume, log, progress
