@@ -31,7 +31,7 @@ from toothseg.synth import make_arch
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = (REPO / "../shared/data").resolve()
-STAGES = ("sample", "CUR", "PCA", "SC", "AGD", "SDF+DMS", "SI", "COORD")
+STAGES = ("sample", "CUR+PCA+SC+SI", "AGD", "SDF+DMS", "COORD")
 
 
 def _subdivided(mesh: Mesh) -> Mesh:

@@ -263,8 +263,8 @@ def test_blocks_not_asked_for_are_zero_and_the_rest_equal() -> None:
     sl = block_slices()
     some = compute_features(mesh, blocks=["PCA", "COORD"])
     for name, s in sl.items():
-        if name in ("PCA", "COORD"):
-            np.testing.assert_array_equal(some[:, s], full[:, s])
+        if name in ("PCA", "COORD"):  # one ball query of another radius: the sums in another order
+            np.testing.assert_allclose(some[:, s], full[:, s], rtol=1e-5, atol=1e-5)
         else:
             assert not some[:, s].any()
     with pytest.raises(ValueError, match="unknown feature block"):

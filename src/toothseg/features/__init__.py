@@ -34,7 +34,7 @@ import numpy as np
 
 from ..mesh import Mesh
 from . import coords, curvature, geodesic, pca, sdf, shape_context, spin_image
-from ._local import SurfaceSample, poisson_select, surface_sample
+from ._local import SurfaceSample, neighbourhood_sums, poisson_select, query_faces, surface_sample
 from .cache import FeatureCache
 from .normalize import FeatureNormalizer, fit_normalizer
 
@@ -102,9 +102,10 @@ class FaceFeatures:
     that does not read a block, :func:`blocks_read`, need not pay for it). What the queries share
     is computed once, at the first call that needs it: the surface sample of the neighbourhood
     blocks, AGD's vertex statistics, and the per-mesh normalisation of SDF and DMS, taken over the
-    first call's faces (so a row equals the whole mesh's when the first call describes every face).
+    first call's faces (so a row equals the whole mesh's when the first call describes every face;
+    with fewer ``blocks`` to float rounding, the neighbourhood sums being added in another order).
     ``timings``, if given, receives the seconds spent per stage, summed over calls (``sample`` is
-    the surface sample; ``SDF+DMS`` share their rays).
+    the surface sample; ``CUR+PCA+SC+SI`` share one ball query per face, ``SDF+DMS`` their rays).
     """
 
     def __init__(
@@ -134,12 +135,14 @@ class FaceFeatures:
         out = np.zeros((rows, N_FEATURES), dtype=np.float32)
         if rows == 0 or not want:
             return out
-        local = {"CUR": curvature.compute, "PCA": pca.compute, "SC": shape_context.compute, "SI": spin_image.compute}
-        if want & set(local) and self._sample is None:
-            self._sample = self._timed("sample", lambda: surface_sample(mesh))
-        for name, fn in local.items():
-            if name in want:
-                out[:, sl[name]] = self._timed(name, lambda: fn(mesh, self._sample, faces))
+        local = {"CUR": curvature, "PCA": pca, "SC": shape_context, "SI": spin_image}
+        if want & set(local):
+            if self._sample is None:
+                self._sample = self._timed("sample", lambda: surface_sample(mesh))
+            params = {k: v for name, block in local.items() if name in want for k, v in block.SUMS.items()}
+            sums = self._timed("CUR+PCA+SC+SI", lambda: neighbourhood_sums(mesh, self._sample, faces, **params))
+            for name, value in sums.items():
+                out[:, sl[name]] = self._timed("CUR+PCA+SC+SI", lambda: self._local(name, value, faces))
         if "AGD" in want:
             if self._agd is None:
                 self._agd = self._timed("AGD", lambda: geodesic.VertexStatistics(mesh, VERSIONS[self.version]))
@@ -153,6 +156,14 @@ class FaceFeatures:
             names = feature_names()
             raise ValueError(f"non-finite features: {', '.join(names[i] for i in np.flatnonzero(bad)[:5])}")
         return out
+
+    def _local(self, name: str, sums: np.ndarray, faces: np.ndarray | None) -> np.ndarray:
+        """One neighbourhood block from its :func:`neighbourhood_sums` entry."""
+        if name == "CUR":
+            return curvature.from_sums(sums)
+        if name == "PCA":
+            return pca.from_sums(sums, query_faces(self.mesh, faces)[1])
+        return sums.reshape(len(sums), -1)
 
     def _sdf(self, faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         raw = sdf.raw_values(self.mesh, faces)

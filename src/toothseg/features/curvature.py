@@ -23,12 +23,11 @@ Order: quantity-major, scale fastest: column ``8*q + s``. No normalisation here 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, query_faces, shell_offset, surface_sample, tangent_frames
+from ._local import SurfaceSample, neighbourhood_sums, surface_sample
 
-__all__ = ["RADII_MM", "QUANTITIES", "DIM", "names", "compute"]
+__all__ = ["RADII_MM", "QUANTITIES", "DIM", "SUMS", "names", "principal_curvatures", "from_sums", "compute"]
 
 RADII_MM = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)
 QUANTITIES = ("k1", "k2", "mean", "gauss", "shape_index", "curvedness", "anisotropy", "normal_dev")
@@ -39,43 +38,6 @@ def names() -> list[str]:
     return [f"CUR.{q}.r{r:g}" for q in QUANTITIES for r in RADII_MM]
 
 
-@njit(parallel=True, cache=True)
-def _moments(start, order, lo, cell, dims, cd, nd, ad, c, n, t1, t2, radii):  # pragma: no cover - numba
-    """(F, S, 9) area-weighted sums per ball annulus: w, uu, uv, vv, u dnu, v dnu, u dnv, v dnv, w(1-n.n).
-
-    Queries: face centroids ``c``, normals ``n``, frames ``t1, t2``; data: samples ``cd, nd, ad``.
-    """
-    nf = c.shape[0]
-    ns = radii.shape[0]
-    out = np.zeros((nf, ns, 9))
-    rmax = radii[ns - 1]
-    for i in prange(nf):
-        nb = ball(start, order, lo, cell, dims, cd, c[i], rmax)
-        acc = np.zeros((ns, 9))
-        for k in range(nb.shape[0]):
-            j = nb[k]
-            dx, dy, dz, s = shell_offset(cd[j], c[i], radii)
-            u = dx * t1[i, 0] + dy * t1[i, 1] + dz * t1[i, 2]
-            v = dx * t2[i, 0] + dy * t2[i, 1] + dz * t2[i, 2]
-            ex = nd[j, 0] - n[i, 0]
-            ey = nd[j, 1] - n[i, 1]
-            ez = nd[j, 2] - n[i, 2]
-            du = ex * t1[i, 0] + ey * t1[i, 1] + ez * t1[i, 2]
-            dv = ex * t2[i, 0] + ey * t2[i, 1] + ez * t2[i, 2]
-            w = ad[j]
-            acc[s, 0] += w
-            acc[s, 1] += w * u * u
-            acc[s, 2] += w * u * v
-            acc[s, 3] += w * v * v
-            acc[s, 4] += w * u * du
-            acc[s, 5] += w * v * du
-            acc[s, 6] += w * u * dv
-            acc[s, 7] += w * v * dv
-            acc[s, 8] += w * (1.0 - (n[i, 0] * nd[j, 0] + n[i, 1] * nd[j, 1] + n[i, 2] * nd[j, 2]))
-        out[i] = acc
-    return out
-
-
 def principal_curvatures(
     mesh: Mesh, sample: SurfaceSample | None = None, radii: tuple[float, ...] = RADII_MM,
     faces: np.ndarray | None = None,
@@ -83,11 +45,16 @@ def principal_curvatures(
     """``(k1, k2, normal_dev)``, each (Q, len(radii)) for the query ``faces`` (None: all), from the
     normal-variation fit above."""
     smp = sample if sample is not None else surface_sample(mesh)
-    c, n, corner = query_faces(mesh, faces)
-    t1, t2 = tangent_frames(n, corner - c)
-    r = np.asarray(radii, dtype=np.float64)
-    grid = build_grid(smp.points, r[-1])
-    m = np.cumsum(_moments(*grid, smp.points, smp.normals, smp.areas, c, n, t1, t2, r), axis=1)  # annuli -> balls
+    return _fit(neighbourhood_sums(mesh, smp, faces, cur_radii=tuple(radii))["CUR"])
+
+
+SUMS = {"cur_radii": RADII_MM}
+"""The :func:`~toothseg.features._local.neighbourhood_sums` parameters of this block."""
+
+
+def _fit(sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(k1, k2, normal_dev)`` from the per-annulus sums (Q, S, 9) of ``neighbourhood_sums``."""
+    m = np.cumsum(sums, axis=1)  # annuli -> balls
     w, uu, uv, vv, udu, vdu, udv, vdv, dev = np.moveaxis(m, 2, 0)
     ridge = 1e-9 * (uu + vv) + 1e-30
     A = np.zeros(w.shape + (3, 3))
@@ -102,10 +69,10 @@ def principal_curvatures(
     return half_tr + disc, half_tr - disc, dev
 
 
-def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
-    """(Q, 64) float32 CUR block of the query ``faces`` (None: all), column ``8*q + s`` (quantity q
-    of ``QUANTITIES``, scale s)."""
-    k1, k2, dev = principal_curvatures(mesh, sample, faces=faces)
+def from_sums(sums: np.ndarray) -> np.ndarray:
+    """(Q, 64) float32 CUR block from its sums (``neighbourhood_sums(..., **SUMS)["CUR"]``), column
+    ``8*q + s`` (quantity q of ``QUANTITIES``, scale s)."""
+    k1, k2, dev = _fit(sums)
     feats = [
         k1,
         k2,
@@ -117,3 +84,9 @@ def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray |
         dev,
     ]
     return np.concatenate(feats, axis=1).astype(np.float32)
+
+
+def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 64) float32 CUR block of the query ``faces`` (None: all)."""
+    smp = sample if sample is not None else surface_sample(mesh)
+    return from_sums(neighbourhood_sums(mesh, smp, faces, **SUMS)["CUR"])

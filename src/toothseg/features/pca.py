@@ -21,12 +21,11 @@ linearity/planarity/sphericity family). Order: scale-major, quantity fastest: co
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, query_faces, shell_offset, surface_sample
+from ._local import SurfaceSample, neighbourhood_sums, query_faces, surface_sample
 
-__all__ = ["RADII_MM", "QUANTITIES", "DIM", "names", "compute"]
+__all__ = ["RADII_MM", "QUANTITIES", "DIM", "SUMS", "names", "from_sums", "compute"]
 
 RADII_MM = (2.0, 4.0, 6.0, 8.0)
 QUANTITIES = (
@@ -40,40 +39,15 @@ def names() -> list[str]:
     return [f"PCA.{q}.r{r:g}" for r in RADII_MM for q in QUANTITIES]
 
 
-@njit(parallel=True, cache=True)
-def _moments(start, order, lo, cell, dims, cd, ad, c, radii):  # pragma: no cover - numba
-    """(F, S, 10) area-weighted sums per annulus: w, w d (3), w d d^T (xx, xy, xz, yy, yz, zz)."""
-    nf = c.shape[0]
-    ns = radii.shape[0]
-    out = np.zeros((nf, ns, 10))
-    rmax = radii[ns - 1]
-    for i in prange(nf):
-        nb = ball(start, order, lo, cell, dims, cd, c[i], rmax)
-        acc = np.zeros((ns, 10))
-        for k in range(nb.shape[0]):
-            j = nb[k]
-            dx, dy, dz, s = shell_offset(cd[j], c[i], radii)
-            w = ad[j]
-            acc[s, 0] += w
-            acc[s, 1] += w * dx
-            acc[s, 2] += w * dy
-            acc[s, 3] += w * dz
-            acc[s, 4] += w * dx * dx
-            acc[s, 5] += w * dx * dy
-            acc[s, 6] += w * dx * dz
-            acc[s, 7] += w * dy * dy
-            acc[s, 8] += w * dy * dz
-            acc[s, 9] += w * dz * dz
-        out[i] = acc
-    return out
+SUMS = {"pca_radii": RADII_MM}
+"""The :func:`~toothseg.features._local.neighbourhood_sums` parameters of this block."""
 
 
-def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
-    """(Q, 48) float32 PCA block of the query ``faces`` (None: all), column ``12*s + q``."""
-    smp = sample if sample is not None else surface_sample(mesh)
-    c, n, _ = query_faces(mesh, faces)
+def from_sums(sums: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(Q, 48) float32 PCA block from its sums (``neighbourhood_sums(..., **SUMS)["PCA"]``) and the
+    query faces' unit normals ``n`` (Q, 3), column ``12*s + q``."""
     r = np.asarray(RADII_MM, dtype=np.float64)
-    m = np.cumsum(_moments(*build_grid(smp.points, r[-1]), smp.points, smp.areas, c, r), axis=1)
+    m = np.cumsum(sums, axis=1)
     w = np.maximum(m[..., 0], 1e-30)
     mean = m[..., 1:4] / w[..., None]
     second = m[..., [4, 5, 6, 5, 7, 8, 6, 8, 9]].reshape(m.shape[:2] + (3, 3)) / w[..., None, None]
@@ -99,4 +73,10 @@ def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray |
         ],
         axis=-1,
     )  # (F, S, 12)
-    return feats.reshape(len(c), DIM).astype(np.float32)
+    return feats.reshape(len(sums), DIM).astype(np.float32)
+
+
+def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 48) float32 PCA block of the query ``faces`` (None: all)."""
+    smp = sample if sample is not None else surface_sample(mesh)
+    return from_sums(neighbourhood_sums(mesh, smp, faces, **SUMS)["PCA"], query_faces(mesh, faces)[1])

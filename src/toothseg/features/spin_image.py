@@ -14,12 +14,11 @@ bin from the axis outwards: column ``10*row + col``.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, ball, build_grid, query_faces, surface_sample
+from ._local import SurfaceSample, neighbourhood_sums, surface_sample
 
-__all__ = ["RADIUS_MM", "N_BINS", "DIM", "names", "compute"]
+__all__ = ["RADIUS_MM", "N_BINS", "DIM", "SUMS", "names", "compute"]
 
 RADIUS_MM = 6.0
 N_BINS = 10
@@ -30,64 +29,13 @@ def names() -> list[str]:
     return [f"SI.beta{r}.alpha{c}" for r in range(N_BINS) for c in range(N_BINS)]
 
 
-@njit(cache=True)
-def _splat1(x, nb):  # pragma: no cover - numba
-    """Bilinear split of continuous bin coordinate ``x`` (bin centres at k + 0.5): (k0, w0, k1, w1)."""
-    y = x - 0.5
-    k0 = int(np.floor(y))
-    f = y - k0
-    w0, w1 = 1.0 - f, f
-    k1 = k0 + 1
-    if k0 < 0:
-        k0, w0 = 0, 0.0
-    if k1 > nb - 1:
-        k1, w1 = nb - 1, 0.0
-    return k0, w0, k1, w1
-
-
-@njit(parallel=True, cache=True)
-def _spin_images(start, order, lo, cell, dims, cd, ad, c, n, radius, nb):  # pragma: no cover - numba
-    nf = c.shape[0]
-    img = np.zeros((nf, nb, nb))
-    da = radius / nb
-    db = 2.0 * radius / nb
-    for i in prange(nf):
-        ids = ball(start, order, lo, cell, dims, cd, c[i], radius * np.sqrt(2.0))
-        tot = 0.0
-        acc = np.zeros((nb, nb))
-        for k in range(ids.shape[0]):
-            j = ids[k]
-            dx = cd[j, 0] - c[i, 0]
-            dy = cd[j, 1] - c[i, 1]
-            dz = cd[j, 2] - c[i, 2]
-            beta = n[i, 0] * dx + n[i, 1] * dy + n[i, 2] * dz
-            alpha = np.sqrt(max(dx * dx + dy * dy + dz * dz - beta * beta, 0.0))
-            if alpha >= radius or abs(beta) >= radius:
-                continue
-            w = ad[j]
-            tot += w
-            r0, wr0, r1, wr1 = _splat1((radius - beta) / db, nb)
-            c0, wc0, c1, wc1 = _splat1(alpha / da, nb)
-            # renormalise the clipped edge weights so every face contributes its full area
-            sr = wr0 + wr1
-            sc = wc0 + wc1
-            wr0 /= sr
-            wr1 /= sr
-            wc0 /= sc
-            wc1 /= sc
-            acc[r0, c0] += w * wr0 * wc0
-            acc[r0, c1] += w * wr0 * wc1
-            acc[r1, c0] += w * wr1 * wc0
-            acc[r1, c1] += w * wr1 * wc1
-        if tot > 0.0:
-            img[i] = acc / tot
-    return img
+SUMS = {"si_radius": RADIUS_MM, "si_bins": N_BINS}
+"""The :func:`~toothseg.features._local.neighbourhood_sums` parameters of this block."""
 
 
 def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
-    """(Q, 100) float32 SI block of the query ``faces`` (None: all), column ``10*row + col``."""
+    """(Q, 100) float32 SI block of the query ``faces`` (None: all), column ``10*row + col`` (the
+    images are ``neighbourhood_sums(..., **SUMS)["SI"]`` themselves)."""
     smp = sample if sample is not None else surface_sample(mesh)
-    c, n, _ = query_faces(mesh, faces)
-    grid = build_grid(smp.points, RADIUS_MM * np.sqrt(2.0))
-    img = _spin_images(*grid, smp.points, smp.areas, c, n, RADIUS_MM, N_BINS)
-    return img.reshape(len(c), DIM).astype(np.float32)
+    img = neighbourhood_sums(mesh, smp, faces, **SUMS)["SI"]
+    return img.reshape(len(img), DIM).astype(np.float32)
