@@ -26,7 +26,7 @@ from rich.progress import track
 
 from toothseg.data import Item, SharedDataset, find_shared_data
 from toothseg.metrics import TOOTH_ERRORS, evaluate, face_accuracy
-from toothseg.pipeline import Segmentation, Segmenter
+from toothseg.pipeline import FEATURE_SPACING_MM, Segmentation, Segmenter
 from toothseg.synth import make_arch
 
 STAGES = ("cnn", "graphcut", "sticky", "refined")
@@ -95,11 +95,12 @@ def main() -> None:
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--json", default=None, help="also write the per-scan rows here")
     ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
-    ap.add_argument("--feature-spacing", type=float, default=None, metavar="MM",
-                    help="Segmenter(feature_spacing=MM): describe a subset of faces, then the disputed ones")
+    ap.add_argument("--feature-spacing", type=float, default=FEATURE_SPACING_MM, metavar="MM",
+                    help="Segmenter(feature_spacing=MM): describe a subset of faces, then the disputed ones; 0: every "
+                         f"face (default {FEATURE_SPACING_MM})")
     args = ap.parse_args()
     root = find_shared_data()
-    segmenter = Segmenter(model=args.model, feature_spacing=args.feature_spacing)
+    segmenter = Segmenter(model=args.model, feature_spacing=args.feature_spacing or None)
     print(speed(root, segmenter))
     if args.speed_only or root is None:
         return

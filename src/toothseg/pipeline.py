@@ -84,6 +84,11 @@ class Segmentation:
 FEATURE_NEIGHBOURS = 3
 """Described faces whose probabilities a face takes with ``feature_spacing`` (inverse-distance weighted)."""
 
+FEATURE_SPACING_MM = 1.2
+"""The default ``feature_spacing``: on a 16k-face scan 2.5k faces described, then 2.6k disputed ones, the
+warm call 0.65 s against 1.0 s for every face, val + test identification and area as with every face
+(docs/RESULTS.md, "Speed")."""
+
 
 class Segmenter:
     """Segment and number a dental scan.
@@ -113,7 +118,8 @@ class Segmenter:
     feature_spacing : the features and networks describe first a Poisson-disc subset of the networks'
         mesh's faces, centroids this many mm apart; every face takes the inverse-distance-weighted
         probabilities of its ``FEATURE_NEIGHBOURS`` nearest described faces, and the faces where those
-        disagree (:func:`disputed`: near a boundary) are described too (not exact); None: every face.
+        disagree (:func:`disputed`: near a boundary) are described too (not exact; default
+        :data:`FEATURE_SPACING_MM`); None: every face.
     """
 
     def __init__(
@@ -129,7 +135,7 @@ class Segmenter:
         crowns: CrownClassifier | str | Path | bool | None = None,
         review: ReviewModel | str | Path | None = None,
         pre_decimate: float | None = DEFAULT_PRE_DECIMATE,
-        feature_spacing: float | None = None,
+        feature_spacing: float | None = FEATURE_SPACING_MM,
     ) -> None:
         self.model = model
         #: where every file of the model is read from (networks, arch, crowns, review): the directory
