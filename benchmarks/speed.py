@@ -13,8 +13,9 @@ out by ``git worktree add`` into a temporary folder), ``--runs`` times, the two 
   (:attr:`toothseg.pipeline.Segmentation.timings`) and its peak memory.
 
 Medians are printed as Markdown tables for docs/RESULTS.md; ``ratio`` is the median over runs
-of this tree's cold wall / the ref's in the same pair of runs. ``--labels`` also checks that the
-two trees give identical labels on every scan.
+of this tree's cold wall / the ref's in the same pair of runs. ``--labels`` also gives the share of each
+scan's area on which the two trees' labels agree. ``first stage at``: seconds from the start of a process
+with the command's imports to its first stage.
 
 Run: ``nice .venv/bin/python benchmarks/speed.py [--sizes 16000 100000 213000 400000]
 [--real ios3d/001_upper.ply] [--runs 3] [--warm 2] [--ref 568611c] [--labels] [--out /tmp/speed]``
@@ -42,25 +43,34 @@ SEGMENT = ("-c", "import sys; from toothseg.cli import main; sys.exit(main())", 
 STAGES = ("orient", "simplify", "features", "networks", "graphcut", "crowns", "numbering", "backproject", "refine")
 
 
+def _since_process_start() -> float:
+    """Seconds since this process started (the kernel's accounting, 10 ms ticks)."""
+    start = float(Path(f"/proc/{os.getpid()}/stat").read_text().rsplit(")", 1)[1].split()[19])
+    return float(Path("/proc/uptime").read_text().split()[0]) - start / os.sysconf("SC_CLK_TCK")
+
+
 def _child(scan: str, warm: int, labels_out: str | None) -> None:
-    """In a fresh process: import, cold call, warm calls; one JSON line on stdout."""
+    """In a fresh process: the command's imports, cold call, warm calls; one JSON line on stdout
+    (``first_stage``: seconds from the process's start to the cold call's first stage)."""
     import resource
 
     t0 = time.perf_counter()
+    import toothseg.cli  # noqa: F401  (what the command imports before it reads the scan)
     from toothseg.io import read_scan
     from toothseg.pipeline import Segmenter
 
     t_import = time.perf_counter() - t0
     mesh = read_scan(scan).mesh
-    seg, calls = Segmenter(), []
+    seg, calls, first = Segmenter(), [], []
     for _ in range(1 + warm):
         t = time.perf_counter()
-        res = seg.segment(mesh)
+        res = seg.segment(mesh, progress=lambda _: first.append(_since_process_start()) if not first else None)
         calls.append({"total": time.perf_counter() - t, **res.timings})
     if labels_out:
         np.save(labels_out, res.labels)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"import": t_import, "cold": calls[0], "warm": calls[1:], "peak_mib": peak}))
+    print(json.dumps({"import": t_import, "first_stage": first[0], "cold": calls[0], "warm": calls[1:],
+                      "peak_mib": peak}))
 
 
 def _run(cmd: list[str], src: Path) -> tuple[float, float, str]:
@@ -115,8 +125,8 @@ def _median(xs: list[float]) -> float:
 
 def measure(scan: Path, trees: dict[str, Path], runs: int, warm: int, out: Path) -> dict[str, dict]:
     """Per tree: cold walls and peaks, import seconds, cold and warm per-stage seconds, labels."""
-    res: dict[str, dict] = {t: {"cold": [], "peak": [], "import": [], "first": [], "warm": [], "stage_peak": []}
-                            for t in trees}
+    res: dict[str, dict] = {t: {"cold": [], "peak": [], "import": [], "first_stage": [], "first": [], "warm": [],
+                                "stage_peak": []} for t in trees}
     py = sys.executable
     for _ in range(runs):
         for name, src in trees.items():
@@ -128,6 +138,7 @@ def measure(scan: Path, trees: dict[str, Path], runs: int, warm: int, out: Path)
                                "--labels-out", str(lab)], src)
             rec = json.loads(text.strip().splitlines()[-1])
             res[name]["import"].append(rec["import"])
+            res[name]["first_stage"].append(rec.get("first_stage", float("nan")))
             res[name]["first"].append(rec["cold"])
             res[name]["warm"] += rec["warm"]
             res[name]["stage_peak"].append(rec["peak_mib"])
@@ -142,20 +153,24 @@ def _row(label: str, calls: list[dict]) -> str:
 
 def report(scan: Path, faces: int, res: dict[str, dict], check_labels: bool) -> str:
     """Markdown for one scan: the whole command, then the per-stage table."""
+    from toothseg.io import read_mesh
+
     lines = [f"#### {scan.name} ({faces:,} faces)", "",
-             "| tree | whole command, s | peak MiB | import, s | stages process peak MiB |",
-             "|---|---|---|---|---|"]
+             "| tree | whole command, s | peak MiB | import, s | first stage at, s | stages process peak MiB |",
+             "|---|---|---|---|---|---|"]
     for name, r in res.items():
         lines.append(f"| {name} | {_median(r['cold']):.2f} | {max(r['peak']):.0f} | {_median(r['import']):.2f} | "
-                     f"{max(r['stage_peak']):.0f} |")
+                     f"{_median(r['first_stage']):.2f} | {max(r['stage_peak']):.0f} |")
     names = list(res)
     if len(names) == 2:
         a, b = (res[n]["cold"] for n in names)
         ratio = _median([x / y for x, y in zip(a, b)])
         lines += ["", f"Paired ratio of the whole command, {names[0]} / {names[1]}: **{ratio:.2f}**"]
         if check_labels:
-            same = np.array_equal(res[names[0]]["labels"], res[names[1]]["labels"])
-            lines.append(f"Labels identical: **{'yes' if same else 'NO'}**")
+            a, b = (res[n]["labels"] for n in names)
+            w = read_mesh(scan).face_areas
+            lines.append(f"Labels: the same on **{np.average(a == b, weights=w):.2%}** of the area "
+                         f"({'identical' if np.array_equal(a, b) else 'not identical'})")
     lines += ["", "| call | total | " + " | ".join(STAGES) + " |", "|---|" + "---|" * (len(STAGES) + 1)]
     for name, r in res.items():
         lines.append(_row(f"{name} first (cold)", r["first"]))
@@ -170,7 +185,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--warm", type=int, default=2, help="warm calls per stages process")
     ap.add_argument("--ref", default=None, help="git ref to pair with (e.g. 568611c)")
-    ap.add_argument("--labels", action="store_true", help="check identical labels against --ref")
+    ap.add_argument("--labels", action="store_true", help="compare the labels with --ref's (area that agrees)")
     ap.add_argument("--out", type=Path, default=Path(tempfile.gettempdir()) / "toothseg-speed")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--labels-out", help=argparse.SUPPRESS)

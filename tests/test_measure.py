@@ -147,3 +147,15 @@ def test_cli_measure_refuses_a_mesh_without_labels(tmp_path: Path, capsys) -> No
     assert main(["measure", str(scan), "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no tooth labels" in err[0]
+
+
+def test_natural_spline_is_scipys() -> None:
+    from scipy.interpolate import CubicSpline
+
+    from toothseg.measure import natural_spline
+
+    rng = np.random.default_rng(4)
+    s = np.cumsum(rng.uniform(2, 9, size=13))
+    pts = rng.normal(size=(13, 2)) * 10
+    at = np.linspace(s[0], s[-1], 400)
+    np.testing.assert_allclose(natural_spline(s, pts, at), CubicSpline(s, pts, bc_type="natural")(at), atol=1e-9)

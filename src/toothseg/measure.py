@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .fdi import Jaw, jaw_labels, jaw_of
 from .mesh import Mesh
@@ -29,7 +28,7 @@ from .orient import Frame, canonical_frame
 from .teeth import chain_tangents
 
 __all__ = ["WIDTH_NORMS", "BOLTON_NORMS", "ARCH_CURVE", "ToothMeasurement", "ArchMeasurement", "Measurements",
-           "chain_order", "measure_teeth", "measure_arch", "measure", "bolton", "bolton_by_patient"]
+           "chain_order", "measure_teeth", "measure_arch", "measure", "bolton", "bolton_by_patient", "natural_spline"]
 
 #: mean mesiodistal crown width (mm) per jaw and tooth type 1–8 of the permanent dentition
 #: (Ash & Nelson, *Wheeler's Dental Anatomy, Physiology and Occlusion*, 8th ed., 2003, the tables of
@@ -195,6 +194,26 @@ def measure_teeth(mesh: Mesh, labels: np.ndarray, frame: Frame) -> dict[int, Too
     return out
 
 
+def natural_spline(knots: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The natural cubic spline through ``values`` (N, D) at the increasing ``knots`` (N,), N >= 3,
+    evaluated ``at`` (M,): second derivatives from the tridiagonal system with zero ends (as
+    ``scipy.interpolate.CubicSpline(..., bc_type="natural")``; a few teeth need no import of it)."""
+    h = np.diff(knots)
+    slope = np.diff(values, axis=0) / h[:, None]
+    n = len(knots)
+    a = np.zeros((n, n))
+    rhs = np.zeros_like(values, dtype=np.float64)
+    a[0, 0] = a[-1, -1] = 1.0
+    i = np.arange(1, n - 1)
+    a[i, i - 1], a[i, i], a[i, i + 1] = h[:-1], 2.0 * (h[:-1] + h[1:]), h[1:]
+    rhs[1:-1] = 6.0 * np.diff(slope, axis=0)
+    m = np.linalg.solve(a, rhs)  # second derivatives at the knots
+    k = np.clip(np.searchsorted(knots, at, side="right") - 1, 0, n - 2)
+    t, hk = (at - knots[k])[:, None], h[k][:, None]
+    return (values[k] + (slope[k] - hk * (2.0 * m[k] + m[k + 1]) / 6.0) * t + m[k] / 2.0 * t**2
+            + (m[k + 1] - m[k]) / (6.0 * hk) * t**3)
+
+
 def _arch_perimeter(teeth: list[ToothMeasurement], frame: Frame) -> float:
     """Length of the arch (:data:`ARCH_CURVE`) along ``teeth`` in arch order, from the first tooth's
     contact point toward the next to the last one's toward the one before (occlusal-plane xy)."""
@@ -205,8 +224,8 @@ def _arch_perimeter(teeth: list[ToothMeasurement], frame: Frame) -> float:
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(mid, axis=0), axis=1))])
     inner = s[-1]
     if len(mid) >= 3 and np.all(np.diff(s) > 0):
-        spline = CubicSpline(s, mid, bc_type="natural")
-        inner = float(np.linalg.norm(np.diff(spline(np.linspace(0.0, s[-1], 50 * len(mid))), axis=0), axis=1).sum())
+        curve = natural_spline(s, mid, np.linspace(0.0, s[-1], 50 * len(mid)))
+        inner = float(np.linalg.norm(np.diff(curve, axis=0), axis=1).sum())
     return inner + float(np.linalg.norm(xy[0, 1] - mid[0]) + np.linalg.norm(xy[-1, 0] - mid[-1]))
 
 

@@ -22,7 +22,8 @@ them. :func:`to_images` packs a row into a 20 x 30 image row-major, i.e. the vec
 itself: blocks are contiguous and inside each block the scale (or bin) index runs fastest.
 Bump ``FEATURE_VERSION`` whenever any block changes: it keys :class:`FeatureCache`, and a model
 records the version it was trained on. ``VERSIONS`` lists those still computed (version 1: AGD
-on the whole mesh; 2: AGD on the surface decimated to 4,000 faces, :mod:`.geodesic`).
+on the whole mesh; 3: AGD on the surface decimated to 2,000 faces, :mod:`.geodesic`; version 2, 4,000
+faces, is no longer computed).
 """
 
 from __future__ import annotations
@@ -43,8 +44,8 @@ __all__ = [
     "blocks_read", "FaceFeatures", "compute_features", "poisson_select", "to_images", "FeatureCache", "FeatureNormalizer", "fit_normalizer",
 ]
 
-FEATURE_VERSION = "2"
-VERSIONS: dict[str, int | None] = {"1": None, "2": geodesic.SURFACE_FACES}
+FEATURE_VERSION = "3"
+VERSIONS: dict[str, int | None] = {"1": None, "3": geodesic.SURFACE_FACES}
 """Feature versions still computed, each with the faces of the surface its AGD distances are taken on."""
 BLOCKS: tuple[tuple[str, int], ...] = (
     ("CUR", curvature.DIM),

@@ -9,10 +9,10 @@ and has no ties to break; about 230 sources on a 4,000 mm^2 jaw scan), each weig
 the faces nearest to it (its Euclidean Voronoi cell). Geodesic
 distances come from the heat method (Crane et al. 2013, potpourri3d), one solve per source.
 Sources only count for vertices of their own connected component; every component gets at
-least one source. The distances are taken on the surface decimated to ``SURFACE_FACES`` = 4,000
+least one source. The distances are taken on the surface decimated to ``SURFACE_FACES`` = 2,000
 faces (plain quadric collapse) and the statistics carried to the mesh's vertices from the 3 nearest
-of its vertices: AGD varies slowly over the surface, and on a 16k-face scan this is 0.05–0.1 s
-against 0.3–0.5 s for 265 solves on the whole mesh (docs/RESULTS.md, "Speed").
+of its vertices: AGD varies slowly over the surface, and on a 16k-face scan this is about 0.05 s
+against 0.3–0.5 s for 265 solves on the whole mesh (0.11 s on 4,000 faces; docs/RESULTS.md, "Speed").
 
 The 15 features, in mm, per vertex and then averaged over each face's three corners
 (``QUANTITIES``): the weighted mean ``(E d^p)^(1/p)`` for p = 1, 2, 4; the weighted
@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import numpy as np
 import potpourri3d as pp3d
-from numba import njit, prange
 from scipy.spatial import cKDTree
 
 from ..mesh import Mesh
@@ -36,7 +35,7 @@ __all__ = ["SOURCE_SPACING_MM", "SURFACE_FACES", "PERCENTILES", "QUANTITIES", "D
            "VertexStatistics", "compute"]
 
 SOURCE_SPACING_MM = 4.0
-SURFACE_FACES = 4000
+SURFACE_FACES = 2000
 """Faces of the surface the distances are taken on (a finer mesh is decimated to it; RESULTS.md "Speed")."""
 PERCENTILES = (5, 10, 20, 30, 40, 50, 60, 70, 80, 90, 95)
 QUANTITIES = ("mean", "rms", "l4", *(f"p{p}" for p in PERCENTILES), "max")
@@ -72,121 +71,25 @@ def sources(mesh: Mesh, spacing: float = SOURCE_SPACING_MM) -> np.ndarray:
     return np.unique(np.array(chosen, dtype=np.int64))
 
 
-@njit(cache=True)
-def _block_sum(a, s, n):  # pragma: no cover - numba
-    """``a[s:s + n].sum()`` for ``n <= 128`` as NumPy sums a block: 8-way unrolled, then the rest."""
-    if n < 8:
-        res = 0.0
-        for i in range(s, s + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[s], a[s + 1], a[s + 2], a[s + 3]
-    r4, r5, r6, r7 = a[s + 4], a[s + 5], a[s + 6], a[s + 7]
-    i = s + 8
-    while i < s + n - n % 8:
-        r0 += a[i]
-        r1 += a[i + 1]
-        r2 += a[i + 2]
-        r3 += a[i + 3]
-        r4 += a[i + 4]
-        r5 += a[i + 5]
-        r6 += a[i + 6]
-        r7 += a[i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < s + n:
-        res += a[i]
-        i += 1
-    return res
-
-
-@njit(cache=True)
-def _pairwise_sum(a, s, n):  # pragma: no cover - numba
-    """``a[s:s + n].sum()`` to the bit as NumPy sums it: blocks of up to 128 (:func:`_block_sum`),
-    longer runs split in two at half (rounded down to a multiple of 8) and the halves added. NumPy
-    recurses; this walks the same tree with an explicit stack (numba cannot cache recursion)."""
-    if n <= 128:
-        return _block_sum(a, s, n)
-    start = np.empty(64, np.int64)
-    length = np.empty(64, np.int64)
-    stage = np.empty(64, np.int64)  # 0: left half next, 1: right half next, 2: both summed
-    left = np.empty(64)
-    k, ret = 0, 0.0
-    start[0], length[0], stage[0] = s, n, 0
-    while True:
-        h = length[k] // 2
-        h -= h % 8
-        if stage[k] == 0:
-            stage[k], cs, cn = 1, start[k], h
-        elif stage[k] == 1:
-            left[k], stage[k], cs, cn = ret, 2, start[k] + h, length[k] - h
-        else:
-            ret = left[k] + ret
-            if k == 0:
-                return ret
-            k -= 1
-            continue
-        if cn <= 128:
-            ret = _block_sum(a, cs, cn)
-        else:
-            k += 1
-            start[k], length[k], stage[k] = cs, cn, 0
-
-
-@njit(parallel=True, cache=True)
-def _sorted_stats(d, w, d4, order, qs):  # pragma: no cover - numba
-    """Per row of ``d`` sorted by ``order``: the sums of ``w d``, ``w d^2`` and ``w d4``, the
-    weighted percentiles ``qs`` (mid-point plotting positions) and the largest ``d`` of
-    positive weight, every operation as :func:`_weighted_stats` did it in NumPy."""
-    nv, k = d.shape
-    nq = qs.shape[0]
-    out = np.empty((nv, 4 + nq))
-    for v in prange(nv):
-        ds = np.empty(k)
-        cw = np.empty(k)
-        t1 = np.empty(k)
-        t2 = np.empty(k)
-        t4 = np.empty(k)
-        acc = 0.0
-        top = -np.inf
-        for i in range(k):
-            j = order[v, i]
-            x, wi = d[v, j], w[v, j]
-            ds[i] = x
-            acc += wi
-            cw[i] = acc - 0.5 * wi
-            t1[i] = wi * x
-            t2[i] = wi * (x * x)
-            t4[i] = wi * d4[v, j]
-            top = max(top, x if wi > 0 else 0.0)
-        out[v, 0] = _pairwise_sum(t1, 0, k)
-        out[v, 1] = _pairwise_sum(t2, 0, k)
-        out[v, 2] = _pairwise_sum(t4, 0, k)
-        for m in range(nq):
-            q = qs[m]
-            hi = 0
-            for i in range(k):
-                if cw[i] < q:
-                    hi += 1
-            hi = min(hi, k - 1)
-            lo = max(hi - 1, 0)
-            c_lo, c_hi = cw[lo], cw[hi]
-            f = (q - c_lo) / (c_hi - c_lo) if c_hi > c_lo else 0.0
-            f = min(max(f, 0.0), 1.0)
-            out[v, 3 + m] = ds[lo] + f * (ds[hi] - ds[lo])
-        out[v, 3 + nq] = top
-    return out
-
-
 def _weighted_stats(d: np.ndarray, w: np.ndarray) -> np.ndarray:
     """(V, 15) ``QUANTITIES`` of the rows of ``d`` (V, K) with row weights ``w`` (V, K), rows summing to 1:
     ``(E d^p)^(1/p)``, then the percentiles at the mid-point plotting positions of the sorted
-    weights, then the maximum (the sorting and powers by NumPy, the rest by :func:`_sorted_stats`)."""
-    qs = np.array([p / 100.0 for p in PERCENTILES])
-    out = _sorted_stats(d, w, d**4, np.argsort(d, axis=1), qs)
-    for c, p in enumerate((1, 2, 4)):
-        out[:, c] = out[:, c] ** (1.0 / p)
-    return out
+    weights (linear between them), then the largest ``d`` of positive weight. NumPy: on the
+    decimated surface (about 2k vertices) 0.02 s, less than a compiled kernel's load."""
+    order = np.argsort(d, axis=1)
+    ds, ws = np.take_along_axis(d, order, axis=1), np.take_along_axis(w, order, axis=1)
+    cw = np.cumsum(ws, axis=1) - 0.5 * ws
+    out = [((ws * ds**p).sum(axis=1)) ** (1.0 / p) for p in (1, 2, 4)]
+    rows, k_last = np.arange(len(d)), d.shape[1] - 1
+    for p in PERCENTILES:
+        q = p / 100.0
+        hi = np.minimum((cw < q).sum(axis=1), k_last)
+        lo = np.maximum(hi - 1, 0)
+        c_lo, c_hi = cw[rows, lo], cw[rows, hi]
+        f = np.clip(np.divide(q - c_lo, c_hi - c_lo, out=np.zeros(len(d)), where=c_hi > c_lo), 0.0, 1.0)
+        out.append(ds[rows, lo] + f * (ds[rows, hi] - ds[rows, lo]))
+    out.append(np.where(ws > 0, ds, 0.0).max(axis=1))
+    return np.stack(out, axis=1)
 
 
 class VertexStatistics:
