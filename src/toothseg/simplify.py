@@ -26,9 +26,10 @@ many by :meth:`Simplifier.pre_decimated`, a plain quadric collapse (fast-simplif
 border kept; 0.6 s at 213k), and the caller computes the regions and runs the boundary-aware pass on
 that (:class:`toothseg.pipeline.Segmenter`, which also orients the scan on it). Not exact: the
 weighted pass then starts from a mesh the plain collapse has already thinned where the surface is
-flattest; at 4 × the labels' area accuracy on exactly labelled synthetic 213k and 400k arches is
-unchanged (docs/RESULTS.md, "Large scans: QEM pre-decimation"). Scans at or below the threshold
-(every shared real scan) are untouched.
+flattest; at 2 × (the default; 4 × until commit bf35a44) the labels' area accuracy on exactly
+labelled synthetic 213k and 400k arches is within 0.05 points of no pre-decimation, every tooth found
+(docs/RESULTS.md, "Large scans: QEM pre-decimation"). Scans at or below the threshold (32,000 faces:
+every shared real scan) are untouched.
 
 Back-projection (4.5) gives every face of one mesh the values of its nearest faces on another,
 by face centroids (scipy cKDTree): labels by (distance-weighted) vote, probabilities by a
@@ -51,7 +52,7 @@ DEFAULT_TARGET_FACES = 16_000
 """Faces after simplification: the shared training scans have 10k–16k faces (Fig. 10's
 accuracy-vs-ratio experiment is where a better default would come from)."""
 
-DEFAULT_PRE_DECIMATE = 4.0
+DEFAULT_PRE_DECIMATE = 2.0
 """Meshes above this many × the target's faces are pre-decimated to it (chosen by measurement:
 docs/RESULTS.md, "Large scans: QEM pre-decimation")."""
 

@@ -47,8 +47,9 @@ def build_grid(points: np.ndarray, radius: float) -> Grid:
     dims = ijk.max(axis=0) + 1
     lin = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     order = np.argsort(lin, kind="stable")
-    start = np.searchsorted(lin[order], np.arange(int(np.prod(dims)) + 1))
-    return start.astype(np.int64), order.astype(np.int64), lo.astype(np.float64), cell, dims.astype(np.int64)
+    start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(lin, minlength=len(start) - 1), out=start[1:])
+    return start, order.astype(np.int64), lo.astype(np.float64), cell, dims.astype(np.int64)
 
 
 @njit(cache=True)
