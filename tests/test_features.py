@@ -126,6 +126,12 @@ def test_rigid_motion_invariance():
         err = _block_error(a, b, sl)
         if name == "COORD":
             assert err > 0.5  # by design: position in the frame
+        elif name == "AGD":
+            # the quadric collapse to 2,000 faces breaks its ties by float rounding, so the moved mesh's
+            # sources differ: 0.097 when this was written (the whole mesh's AGD, version 1: < 1e-3)
+            assert err < 0.2
+            v1 = [compute_features(m, blocks=["AGD"], version="1")[:, sl] for m in (arch.mesh, arch.mesh.transformed(t))]
+            assert np.abs(v1[0] - v1[1]).max() < 1e-3 * np.abs(v1[0]).max()
         else:
             assert err < 1e-3, name
             assert np.abs(a[:, sl] - b[:, sl]).max() < 0.05 * (np.abs(a[:, sl]).max() + 1e-6), name
