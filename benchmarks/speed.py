@@ -165,7 +165,8 @@ def report(scan: Path, faces: int, res: dict[str, dict], check_labels: bool) -> 
     if len(names) == 2:
         a, b = (res[n]["cold"] for n in names)
         ratio = _median([x / y for x, y in zip(a, b)])
-        lines += ["", f"Paired ratio of the whole command, {names[0]} / {names[1]}: **{ratio:.2f}**"]
+        lines += ["", f"Paired ratio of the whole command, {names[0]} / {names[1]}: **{ratio:.3f}** "
+                  f"({min(x / y for x, y in zip(a, b)):.3f}–{max(x / y for x, y in zip(a, b)):.3f})"]
         if check_labels:
             a, b = (res[n]["labels"] for n in names)
             w = read_mesh(scan).face_areas

@@ -187,3 +187,12 @@ def test_pre_decimated_scan_keeps_its_accuracy():
     assert seg.labels.shape == (a.mesh.n_faces,)
     assert seg.teeth == sorted(set(np.unique(a.labels)) - {0})
     assert np.average(seg.labels == a.labels, weights=a.mesh.face_areas) >= 0.994  # off's 0.996 − 0.2 point
+
+
+def test_nearest_faces_is_backproject():
+    from toothseg.simplify import nearest_faces
+
+    a = make_arch("upper", n_faces=6000, seed=2)
+    small = Simplifier("uniform", target_faces=2000).simplify(a.mesh)
+    vals = np.random.default_rng(0).random((small.n_faces, 3))
+    np.testing.assert_array_equal(vals[nearest_faces(small, a.mesh)], backproject(small, a.mesh, vals))

@@ -28,7 +28,7 @@ from .nets import NetBundle, load_model, predict_proba
 from .numbering import ArchModel, load_arch_model, number_teeth
 from .orient import Frame, JawDetector, canonical_frame, resolve_jaw
 from .refine import refine_full_resolution
-from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, backproject, carry
+from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, carry, nearest_faces
 from .teeth import fdi_probabilities
 from .validate import check_scan
 
@@ -253,7 +253,8 @@ class Segmenter:
         cnn = fdi_from(jaw_, side, np.where(p_teeth.argmax(1) == 1, p_type.argmax(1) + 1, 0))
 
         step("backproject")
-        to_full = (lambda v: backproject(small, full, v)) if simplified else (lambda v: v)
+        near = nearest_faces(small, full) if simplified else slice(None)  # Section 4.5, one query for all
+        to_full = lambda v: np.asarray(v)[near]  # noqa: E731
         labels = to_full(fdi_small)
         probs_full = to_full(probs)
         stages = {"cnn": to_full(cnn), "graphcut": to_full(fdi_from(jaw_, side, types)), "sticky": labels}

@@ -45,7 +45,7 @@ from .mesh import Mesh
 
 __all__ = [
     "DEFAULT_TARGET_FACES", "DEFAULT_PRE_DECIMATE", "REGION_WEIGHTS", "Simplifier", "simplify", "qem_decimate",
-    "subdivide", "upsample", "backproject", "carry", "quality_from_weights",
+    "subdivide", "upsample", "backproject", "nearest_faces", "carry", "quality_from_weights",
 ]
 
 DEFAULT_TARGET_FACES = 16_000
@@ -214,6 +214,12 @@ def upsample(mesh: Mesh, min_faces: int) -> Mesh:
 def simplify(mesh: Mesh, codes: np.ndarray | None = None, **params) -> Mesh:
     """:class:`Simplifier` with defaults (or ``params``)."""
     return Simplifier(**params).simplify(mesh, codes)
+
+
+def nearest_faces(simplified_mesh: Mesh, original_mesh: Mesh) -> np.ndarray:
+    """(F,) the face of ``simplified_mesh`` nearest (by centroid) to each face of ``original_mesh``:
+    ``values[nearest_faces(s, o)]`` is ``backproject(s, o, values)`` for any number of value arrays."""
+    return cKDTree(simplified_mesh.face_centroids).query(original_mesh.face_centroids, workers=-1)[1]
 
 
 def backproject(simplified_mesh: Mesh, original_mesh: Mesh, face_values: np.ndarray, k: int = 1) -> np.ndarray:
