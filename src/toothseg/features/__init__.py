@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -105,6 +106,8 @@ class FaceFeatures:
     blocks, AGD's vertex statistics, and the per-mesh normalisation of SDF and DMS, taken over the
     first call's faces (so a row equals the whole mesh's when the first call describes every face;
     with fewer ``blocks`` to float rounding, the neighbourhood sums being added in another order).
+    AGD's solves and SDF's rays (compiled libraries that release the interpreter) run in a second
+    thread beside the neighbourhood blocks' numba pass: 0.52 s against 0.56 s per warm 16k call.
     ``timings``, if given, receives the seconds spent per stage, summed over calls (``sample`` is
     the surface sample; ``CUR+PCA+SC+SI`` share one ball query per face, ``SDF+DMS`` their rays).
     """
@@ -136,6 +139,21 @@ class FaceFeatures:
         out = np.zeros((rows, N_FEATURES), dtype=np.float32)
         if rows == 0 or not want:
             return out
+        with ThreadPoolExecutor(1) as pool:  # AGD's solves and SDF's rays (C++) beside the numba pass
+            rest = pool.submit(self._rays_and_distances, faces, out)
+            self._neighbourhoods(faces, out)
+            rest.result()
+        if "COORD" in want:
+            out[:, sl["COORD"]] = self._timed("COORD", lambda: coords.compute(mesh, faces))
+        bad = ~np.isfinite(out).all(axis=0)
+        if bad.any():
+            names = feature_names()
+            raise ValueError(f"non-finite features: {', '.join(names[i] for i in np.flatnonzero(bad)[:5])}")
+        return out
+
+    def _neighbourhoods(self, faces: np.ndarray | None, out: np.ndarray) -> None:
+        """CUR, PCA, SC and SI (those wanted) into ``out``, from one ball pass over the surface sample."""
+        mesh, want, sl = self.mesh, self.blocks, block_slices()
         local = {"CUR": curvature, "PCA": pca, "SC": shape_context, "SI": spin_image}
         if want & set(local):
             if self._sample is None:
@@ -144,19 +162,16 @@ class FaceFeatures:
             sums = self._timed("CUR+PCA+SC+SI", lambda: neighbourhood_sums(mesh, self._sample, faces, **params))
             for name, value in sums.items():
                 out[:, sl[name]] = self._timed("CUR+PCA+SC+SI", lambda: self._local(name, value, faces))
+
+    def _rays_and_distances(self, faces: np.ndarray | None, out: np.ndarray) -> None:
+        """AGD, SDF and DMS (those wanted) into ``out``."""
+        mesh, want, sl = self.mesh, self.blocks, block_slices()
         if "AGD" in want:
             if self._agd is None:
                 self._agd = self._timed("AGD", lambda: geodesic.VertexStatistics(mesh, VERSIONS[self.version]))
             out[:, sl["AGD"]] = self._timed("AGD", lambda: self._agd.faces(faces))
         if want & {"SDF", "DMS"}:
             out[:, sl["SDF"]], out[:, sl["DMS"]] = self._timed("SDF+DMS", lambda: self._sdf(faces))
-        if "COORD" in want:
-            out[:, sl["COORD"]] = self._timed("COORD", lambda: coords.compute(mesh, faces))
-        bad = ~np.isfinite(out).all(axis=0)
-        if bad.any():
-            names = feature_names()
-            raise ValueError(f"non-finite features: {', '.join(names[i] for i in np.flatnonzero(bad)[:5])}")
-        return out
 
     def _local(self, name: str, sums: np.ndarray, faces: np.ndarray | None) -> np.ndarray:
         """One neighbourhood block from its :func:`neighbourhood_sums` entry."""

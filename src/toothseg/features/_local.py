@@ -198,7 +198,7 @@ def _splat1(x, nb):  # pragma: no cover - numba
     return k0, w0, k1, w1
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _sums(start, order, lo, cell, dims, cd, nd, ad, c, n, t1, t2, rmax,
           cur_radii, pca_radii, sc_ratio2, sc_fine, si_radius, si_bins):  # pragma: no cover - numba
     """Every neighbourhood block's sums from one ball of radius ``rmax`` per query face; a block
