@@ -8,7 +8,7 @@ import pytest
 from toothseg.mesh import Mesh
 from toothseg.regions import BOUNDARY, GINGIVA, rough_regions
 from toothseg.simplify import (
-    DEFAULT_TARGET_FACES, Simplifier, backproject, qem_decimate, quality_from_weights, simplify, subdivide, upsample,
+    DEFAULT_TARGET_FACES, Simplifier, backproject, carry, qem_decimate, quality_from_weights, simplify, subdivide, upsample,
 )
 from toothseg.synth import make_arch
 
@@ -196,3 +196,14 @@ def test_nearest_faces_is_backproject():
     small = Simplifier("uniform", target_faces=2000).simplify(a.mesh)
     vals = np.random.default_rng(0).random((small.n_faces, 3))
     np.testing.assert_array_equal(vals[nearest_faces(small, a.mesh)], backproject(small, a.mesh, vals))
+
+
+def test_carry_with_fewer_points_than_neighbours():
+    from toothseg.simplify import neighbours
+
+    pts = np.array([[0.0, 0, 0], [10.0, 0, 0]])
+    to = np.array([[1.0, 0, 0], [9.0, 0, 0]])
+    idx, w = neighbours(pts, to, k=3)
+    assert idx.shape == w.shape == (2, 2) and np.allclose(w.sum(axis=1), 1.0)
+    np.testing.assert_allclose(carry(pts, to, np.array([0.0, 1.0]), k=3), [0.1, 0.9])
+    assert carry(pts, to, np.array([3, 7]), k=3).tolist() == [3, 7]

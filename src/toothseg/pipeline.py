@@ -15,7 +15,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .crowns import CrownClassifier, load_crown_model, recover_crowns
 from .doubt import ReviewModel, load_review_model, scan_signals
@@ -28,7 +27,7 @@ from .nets import NetBundle, load_model, predict_proba
 from .numbering import ArchModel, load_arch_model, number_teeth
 from .orient import Frame, JawDetector, canonical_frame, resolve_jaw
 from .refine import refine_full_resolution
-from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, carry, nearest_faces
+from .simplify import DEFAULT_PRE_DECIMATE, Simplifier, nearest_faces, neighbours, spread
 from .teeth import fdi_probabilities
 from .validate import check_scan
 
@@ -85,9 +84,9 @@ FEATURE_NEIGHBOURS = 3
 """Described faces whose probabilities a face takes with ``feature_spacing`` (inverse-distance weighted)."""
 
 FEATURE_SPACING_MM = 1.2
-"""The default ``feature_spacing``: on a 16k-face scan 2.5k faces described, then 2.6k disputed ones, the
-warm call 0.65 s against 1.0 s for every face, val + test identification and area as with every face
-(docs/RESULTS.md, "Speed")."""
+"""The default ``feature_spacing``: on ios3d/001_upper 2,457 of 16,000 faces described, then 2,697 disputed ones;
+past 1.2 mm the disputed faces grow and the call is no faster; val + test within 0.3 points of every face described,
+checked at 0.8 and 1.2 mm (docs/RESULTS.md, "End to end", "Speed (per stage)")."""
 
 
 class Segmenter:
@@ -298,8 +297,8 @@ class Segmenter:
         c = small.face_centroids
         first = poisson_select(c, self.feature_spacing)
         q_teeth, q_type = described(first)
-        _, near = cKDTree(c[first]).query(c, k=FEATURE_NEIGHBOURS, workers=-1)
-        p_teeth, p_type = (carry(c[first], c, q, FEATURE_NEIGHBOURS).astype(np.float32) for q in (q_teeth, q_type))
+        near, w = neighbours(c[first], c, FEATURE_NEIGHBOURS)
+        p_teeth, p_type = (spread(q, near, w).astype(np.float32) for q in (q_teeth, q_type))
         second = np.setdiff1d(np.flatnonzero(disputed(q_teeth.argmax(1)[near], q_type.argmax(1)[near])), first)
         if len(second):
             p_teeth[second], p_type[second] = described(second)

@@ -45,7 +45,8 @@ from .mesh import Mesh
 
 __all__ = [
     "DEFAULT_TARGET_FACES", "DEFAULT_PRE_DECIMATE", "REGION_WEIGHTS", "Simplifier", "simplify", "qem_decimate",
-    "subdivide", "upsample", "backproject", "nearest_faces", "carry", "quality_from_weights",
+    "subdivide", "upsample", "backproject", "nearest_faces", "neighbours", "spread", "carry",
+    "quality_from_weights",
 ]
 
 DEFAULT_TARGET_FACES = 16_000
@@ -219,7 +220,7 @@ def simplify(mesh: Mesh, codes: np.ndarray | None = None, **params) -> Mesh:
 def nearest_faces(simplified_mesh: Mesh, original_mesh: Mesh) -> np.ndarray:
     """(F,) the face of ``simplified_mesh`` nearest (by centroid) to each face of ``original_mesh``:
     ``values[nearest_faces(s, o)]`` is ``backproject(s, o, values)`` for any number of value arrays."""
-    return cKDTree(simplified_mesh.face_centroids).query(original_mesh.face_centroids, workers=-1)[1]
+    return neighbours(simplified_mesh.face_centroids, original_mesh.face_centroids)[0][:, 0]
 
 
 def backproject(simplified_mesh: Mesh, original_mesh: Mesh, face_values: np.ndarray, k: int = 1) -> np.ndarray:
@@ -231,29 +232,38 @@ def backproject(simplified_mesh: Mesh, original_mesh: Mesh, face_values: np.ndar
     return carry(simplified_mesh.face_centroids, original_mesh.face_centroids, face_values, k)
 
 
-def carry(points: np.ndarray, to: np.ndarray, values: np.ndarray, k: int = 1) -> np.ndarray:
-    """Values at ``points`` (P, 3) carried to the points ``to`` (N, 3) by their nearest neighbours.
-
-    ``values`` is (P,) or (P, C): integer values (labels) take the vote of the ``k`` nearest points
-    weighted by inverse distance; float values (class probabilities) their inverse-distance-weighted
-    mean. With ``k=1`` both are the nearest point's value.
-    """
-    vals = np.asarray(values)
-    if len(vals) != len(points):
-        raise ValueError("one value per point is needed")
+def neighbours(points: np.ndarray, to: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """``(idx, w)``, each (N, k'): the ``k' = min(k, P)`` points of ``points`` (P, 3) nearest each of
+    ``to`` (N, 3) and their inverse-distance weights (rows summing to 1; with k' = 1 all ones)."""
     k = max(1, min(int(k), len(points)))
-    tree = cKDTree(points)
-    dist, idx = tree.query(to, k=k, workers=-1)
-    if k == 1:
-        return vals[idx]
+    dist, idx = cKDTree(points).query(to, k=k, workers=-1)
+    dist, idx = dist.reshape(len(to), k), idx.reshape(len(to), k)
     w = 1.0 / np.maximum(dist, 1e-9)
-    w /= w.sum(axis=1, keepdims=True)
+    return idx, w / w.sum(axis=1, keepdims=True)
+
+
+def spread(values: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Values at the points of :func:`neighbours` ``(idx, w)`` carried to the points it was asked
+    for: integer values (labels) by their weighted vote, float values (class probabilities) by
+    their weighted mean; with one neighbour both are its value."""
+    vals = np.asarray(values)
+    if idx.shape[1] == 1:
+        return vals[idx[:, 0]]
     if np.issubdtype(vals.dtype, np.integer) or vals.dtype == bool:
         if vals.ndim != 1:
             raise ValueError("integer values must be one label per face")
         classes, inv = np.unique(vals, return_inverse=True)
-        n, c = len(idx), len(classes)
-        cell = np.repeat(np.arange(n) * c, k) + inv[idx].ravel()
+        n, c = idx.shape[0], len(classes)
+        cell = np.repeat(np.arange(n) * c, idx.shape[1]) + inv[idx].ravel()
         score = np.bincount(cell, weights=w.ravel(), minlength=n * c).reshape(n, c)
         return classes[score.argmax(axis=1)]
     return np.einsum("nk,nk...->n...", w, vals[idx])
+
+
+def carry(points: np.ndarray, to: np.ndarray, values: np.ndarray, k: int = 1) -> np.ndarray:
+    """Values at ``points`` (P, 3) carried to the points ``to`` (N, 3) by their ``k`` nearest
+    neighbours (:func:`neighbours`, :func:`spread`): labels by inverse-distance-weighted vote,
+    probabilities by the weighted mean; with ``k=1`` both are the nearest point's value."""
+    if len(values) != len(points):
+        raise ValueError("one value per point is needed")
+    return spread(values, *neighbours(points, to, k))

@@ -160,8 +160,9 @@ class FaceFeatures:
                 self._sample = self._timed("sample", lambda: surface_sample(mesh))
             params = {k: v for name, block in local.items() if name in want for k, v in block.SUMS.items()}
             sums = self._timed("CUR+PCA+SC+SI", lambda: neighbourhood_sums(mesh, self._sample, faces, **params))
+            normals = query_faces(mesh, faces)[1]
             for name, value in sums.items():
-                out[:, sl[name]] = self._timed("CUR+PCA+SC+SI", lambda: self._local(name, value, faces))
+                out[:, sl[name]] = self._timed("CUR+PCA+SC+SI", lambda: local[name].from_sums(value, normals))
 
     def _rays_and_distances(self, faces: np.ndarray | None, out: np.ndarray) -> None:
         """AGD, SDF and DMS (those wanted) into ``out``."""
@@ -172,14 +173,6 @@ class FaceFeatures:
             out[:, sl["AGD"]] = self._timed("AGD", lambda: self._agd.faces(faces))
         if want & {"SDF", "DMS"}:
             out[:, sl["SDF"]], out[:, sl["DMS"]] = self._timed("SDF+DMS", lambda: self._sdf(faces))
-
-    def _local(self, name: str, sums: np.ndarray, faces: np.ndarray | None) -> np.ndarray:
-        """One neighbourhood block from its :func:`neighbourhood_sums` entry."""
-        if name == "CUR":
-            return curvature.from_sums(sums)
-        if name == "PCA":
-            return pca.from_sums(sums, query_faces(self.mesh, faces)[1])
-        return sums.reshape(len(sums), -1)
 
     def _sdf(self, faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         raw = sdf.raw_values(self.mesh, faces)

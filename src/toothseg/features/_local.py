@@ -13,6 +13,7 @@ its area as a weight, so sums over a ball are Riemann sums of surface integrals.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +28,7 @@ from ..mesh import Mesh
 
 __all__ = [
     "SAMPLE_SPACING_MM", "SurfaceSample", "surface_sample", "poisson_select", "build_grid", "ball", "tangent_frames",
-    "query_faces", "neighbourhood_sums",
+    "query_faces", "neighbourhood_sums", "block_columns",
 ]
 
 SAMPLE_SPACING_MM = 0.5
@@ -344,3 +345,13 @@ def neighbourhood_sums(
                 cur, pca, ratio2, float(sc_fine), float(si_radius), int(si_bins))
     asked = (bool(cur_radii), bool(pca_radii), bool(sc_ratio2), bool(si_bins))
     return {name: arr for name, arr, on in zip(("CUR", "PCA", "SC", "SI"), out, asked) if on}
+
+
+def block_columns(
+    mesh: Mesh, sample: SurfaceSample | None, faces: np.ndarray | None, name: str, params: dict,
+    from_sums: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """One neighbourhood block alone: its ``name``'s :func:`neighbourhood_sums` of ``params``
+    turned into its columns by ``from_sums(sums, query normals)`` (the sample made when not given)."""
+    smp = sample if sample is not None else surface_sample(mesh)
+    return from_sums(neighbourhood_sums(mesh, smp, faces, **params)[name], query_faces(mesh, faces)[1])

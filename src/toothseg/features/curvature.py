@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, neighbourhood_sums, surface_sample
+from ._local import SurfaceSample, block_columns, neighbourhood_sums, surface_sample
 
 __all__ = ["RADII_MM", "QUANTITIES", "DIM", "SUMS", "names", "principal_curvatures", "from_sums", "compute"]
 
@@ -69,9 +69,9 @@ def _fit(sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return half_tr + disc, half_tr - disc, dev
 
 
-def from_sums(sums: np.ndarray) -> np.ndarray:
-    """(Q, 64) float32 CUR block from its sums (``neighbourhood_sums(..., **SUMS)["CUR"]``), column
-    ``8*q + s`` (quantity q of ``QUANTITIES``, scale s)."""
+def from_sums(sums: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 64) float32 CUR block from its sums (``neighbourhood_sums(..., **SUMS)["CUR"]``; the
+    query normals are not needed), column ``8*q + s`` (quantity q of ``QUANTITIES``, scale s)."""
     k1, k2, dev = _fit(sums)
     feats = [
         k1,
@@ -88,5 +88,4 @@ def from_sums(sums: np.ndarray) -> np.ndarray:
 
 def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
     """(Q, 64) float32 CUR block of the query ``faces`` (None: all)."""
-    smp = sample if sample is not None else surface_sample(mesh)
-    return from_sums(neighbourhood_sums(mesh, smp, faces, **SUMS)["CUR"])
+    return block_columns(mesh, sample, faces, "CUR", SUMS, from_sums)

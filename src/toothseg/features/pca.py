@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, neighbourhood_sums, query_faces, surface_sample
+from ._local import SurfaceSample, block_columns
 
 __all__ = ["RADII_MM", "QUANTITIES", "DIM", "SUMS", "names", "from_sums", "compute"]
 
@@ -43,9 +43,9 @@ SUMS = {"pca_radii": RADII_MM}
 """The :func:`~toothseg.features._local.neighbourhood_sums` parameters of this block."""
 
 
-def from_sums(sums: np.ndarray, n: np.ndarray) -> np.ndarray:
+def from_sums(sums: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """(Q, 48) float32 PCA block from its sums (``neighbourhood_sums(..., **SUMS)["PCA"]``) and the
-    query faces' unit normals ``n`` (Q, 3), column ``12*s + q``."""
+    query faces' unit normals (Q, 3), column ``12*s + q``."""
     r = np.asarray(RADII_MM, dtype=np.float64)
     m = np.cumsum(sums, axis=1)
     w = np.maximum(m[..., 0], 1e-30)
@@ -59,7 +59,7 @@ def from_sums(sums: np.ndarray, n: np.ndarray) -> np.ndarray:
     e = lam / np.maximum(tot, 1e-30)[..., None]
     l1s = np.maximum(l1, 1e-30)
     ent = -np.sum(e * np.log(np.maximum(e, 1e-30)), axis=-1)
-    normal_var = np.einsum("fi,fsij,fj->fs", n, cov, n) / np.maximum(tot, 1e-30)
+    normal_var = np.einsum("fi,fsij,fj->fs", normals, cov, normals) / np.maximum(tot, 1e-30)
     feats = np.stack(
         [
             e[..., 0], e[..., 1], e[..., 2],
@@ -78,5 +78,4 @@ def from_sums(sums: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
     """(Q, 48) float32 PCA block of the query ``faces`` (None: all)."""
-    smp = sample if sample is not None else surface_sample(mesh)
-    return from_sums(neighbourhood_sums(mesh, smp, faces, **SUMS)["PCA"], query_faces(mesh, faces)[1])
+    return block_columns(mesh, sample, faces, "PCA", SUMS, from_sums)

@@ -28,9 +28,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, neighbourhood_sums, surface_sample
+from ._local import SurfaceSample, block_columns
 
-__all__ = ["RADII_MM", "ANGLES", "N_DIST", "N_ANGLE", "DIM", "SUMS", "names", "compute"]
+__all__ = ["RADII_MM", "ANGLES", "N_DIST", "N_ANGLE", "DIM", "SUMS", "names", "from_sums", "compute"]
 
 RADII_MM = (3.0, 6.0, 9.0)  # (R / 3 mm)^2 must be integers: rings are merged from 3 mm ones
 ANGLES = ("normal", "elev_i", "elev_j")
@@ -51,8 +51,12 @@ SUMS = {"sc_ratio2": tuple(int(round((r / RADII_MM[0]) ** 2)) for r in RADII_MM)
 ``sc_ratio2[s]`` of the innermost scale's ``sc_fine`` mm^2-wide d^2 rings per ring."""
 
 
+def from_sums(sums: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 270) float32 SC block: the histograms ``neighbourhood_sums(..., **SUMS)["SC"]`` themselves,
+    column ``90*k + 30*s + 6*b + t``."""
+    return sums.astype(np.float32)
+
+
 def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
-    """(Q, 270) float32 SC block of the query ``faces`` (None: all), column ``90*k + 30*s + 6*b + t``
-    (the histograms are ``neighbourhood_sums(..., **SUMS)["SC"]`` themselves)."""
-    smp = sample if sample is not None else surface_sample(mesh)
-    return neighbourhood_sums(mesh, smp, faces, **SUMS)["SC"].astype(np.float32)
+    """(Q, 270) float32 SC block of the query ``faces`` (None: all)."""
+    return block_columns(mesh, sample, faces, "SC", SUMS, from_sums)

@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import Mesh
-from ._local import SurfaceSample, neighbourhood_sums, surface_sample
+from ._local import SurfaceSample, block_columns
 
-__all__ = ["RADIUS_MM", "N_BINS", "DIM", "SUMS", "names", "compute"]
+__all__ = ["RADIUS_MM", "N_BINS", "DIM", "SUMS", "names", "from_sums", "compute"]
 
 RADIUS_MM = 6.0
 N_BINS = 10
@@ -33,9 +33,12 @@ SUMS = {"si_radius": RADIUS_MM, "si_bins": N_BINS}
 """The :func:`~toothseg.features._local.neighbourhood_sums` parameters of this block."""
 
 
+def from_sums(sums: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    """(Q, 100) float32 SI block: the images ``neighbourhood_sums(..., **SUMS)["SI"]`` flattened,
+    column ``10*row + col``."""
+    return sums.reshape(len(sums), DIM).astype(np.float32)
+
+
 def compute(mesh: Mesh, sample: SurfaceSample | None = None, faces: np.ndarray | None = None) -> np.ndarray:
-    """(Q, 100) float32 SI block of the query ``faces`` (None: all), column ``10*row + col`` (the
-    images are ``neighbourhood_sums(..., **SUMS)["SI"]`` themselves)."""
-    smp = sample if sample is not None else surface_sample(mesh)
-    img = neighbourhood_sums(mesh, smp, faces, **SUMS)["SI"]
-    return img.reshape(len(img), DIM).astype(np.float32)
+    """(Q, 100) float32 SI block of the query ``faces`` (None: all)."""
+    return block_columns(mesh, sample, faces, "SI", SUMS, from_sums)
