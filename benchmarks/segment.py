@@ -9,7 +9,7 @@ identification rate and mean DCD, and the ground-truth teeth not identified by k
 arch, per stage.
 
 Run: ``nice .venv/bin/python benchmarks/segment.py [--splits val test] [--speed-only] [--model DIR]
-[--feature-spacing MM]``
+[--feature-spacing MM ...]``
 Prints Markdown tables for docs/RESULTS.md.
 """
 
@@ -95,12 +95,12 @@ def main() -> None:
     ap.add_argument("--speed-only", action="store_true")
     ap.add_argument("--json", default=None, help="also write the per-scan rows here")
     ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
-    ap.add_argument("--feature-spacing", type=float, default=FEATURE_SPACING_MM, metavar="MM",
-                    help="Segmenter(feature_spacing=MM): describe a subset of faces, then the disputed ones; 0: every "
-                         f"face (default {FEATURE_SPACING_MM})")
+    ap.add_argument("--feature-spacing", type=float, nargs="+", default=list(FEATURE_SPACING_MM), metavar="MM",
+                    help="Segmenter(feature_spacing=MM...): the passes' spacings, coarse to fine (0: every face of the "
+                         f"pass; a lone 0: every face; default {' '.join(map(str, FEATURE_SPACING_MM))})")
     args = ap.parse_args()
     root = find_shared_data()
-    segmenter = Segmenter(model=args.model, feature_spacing=args.feature_spacing or None)
+    segmenter = Segmenter(model=args.model, feature_spacing=None if args.feature_spacing == [0] else args.feature_spacing)
     print(speed(root, segmenter))
     if args.speed_only or root is None:
         return

@@ -163,20 +163,33 @@ def test_a_model_directory_gives_every_file(tmp_path: Path, arch) -> None:
         assert out.needs_review  # every doubt is over a threshold of -1
 
 
-def test_described_faces_subset_keeps_the_labels(monkeypatch, arch, result) -> None:
-    """With ``feature_spacing`` the networks see a Poisson-disc subset and then the disputed faces
-    only (4,983 of 8,803 faces); the labels stay those of every face described (99.96 % of the area
-    when this was written)."""
-    from toothseg.features import FaceFeatures
+def test_described_faces_coarse_to_fine(monkeypatch, arch, result) -> None:
+    """With ``feature_spacing`` the networks see a Poisson-disc subset, then a subset of the disputed
+    faces at the next spacing (0: all of them); the labels stay near those of every face described
+    (the default's: 99.9 % of the area when this was written)."""
+    from scipy.spatial import cKDTree
 
-    rows: list[int] = []
+    from toothseg.features import FaceFeatures
+    from toothseg.pipeline import FEATURE_SPACING_MM
+
+    passes: list[np.ndarray] = []
     call = FaceFeatures.__call__
-    monkeypatch.setattr(FaceFeatures, "__call__", lambda self, faces=None: rows.append(
-        self.mesh.n_faces if faces is None else len(faces)) or call(self, faces))
-    seg = Segmenter(feature_spacing=0.8).segment(arch.mesh)
-    assert len(rows) == 2 and sum(rows) < 0.8 * arch.mesh.n_faces
-    assert seg.teeth == result.teeth
-    assert np.average(seg.labels == result.labels, weights=arch.mesh.face_areas) > 0.98
+    monkeypatch.setattr(FaceFeatures, "__call__", lambda self, faces=None: passes.append(
+        np.arange(self.mesh.n_faces) if faces is None else np.asarray(faces)) or call(self, faces))
+    every = Segmenter(feature_spacing=None).segment(arch.mesh)
+    assert len(passes) == 1 and len(passes[0]) == result.n_simplified
+    for spacing in (FEATURE_SPACING_MM, (0.8, 0.0)):
+        passes.clear()
+        seg = Segmenter(feature_spacing=spacing).segment(arch.mesh)
+        assert len(passes) == len(spacing) and not np.intersect1d(*passes).size
+        assert sum(map(len, passes)) < 0.8 * arch.mesh.n_faces
+        assert seg.teeth == every.teeth
+        assert np.average(seg.labels == every.labels, weights=arch.mesh.face_areas) > 0.98
+    passes.clear()
+    Segmenter(feature_spacing=(1.2, 0.8)).segment(arch.mesh)
+    mesh = Segmenter()._simplifier().network_mesh(result.frame.apply(arch.mesh))
+    for faces, spacing in zip(passes, (1.2, 0.8)):  # each pass a Poisson-disc subset at its spacing
+        assert not cKDTree(mesh.face_centroids[faces]).query_pairs(spacing - 1e-9)
 
 
 def test_disputed_faces() -> None:

@@ -410,7 +410,8 @@ def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_pro
     area = np.bincount(cand, weights=mesh.face_areas)
     c = mesh.face_centroids
     dist = np.full(len(area), np.inf)
-    np.minimum.at(dist, cand, cKDTree(c[types > 0]).query(c)[0])
+    inside = cand > 0  # only the candidates' faces are measured
+    np.minimum.at(dist, cand[inside], cKDTree(c[types > 0]).query(c[inside])[0])
     keep = (area >= min_area) & (dist <= reach_mm)
     keep[0] = False
     lut = np.zeros(len(area), dtype=np.int64)

@@ -10,7 +10,7 @@ simplify.backproject → refine``.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -83,10 +83,10 @@ class Segmentation:
 FEATURE_NEIGHBOURS = 3
 """Described faces whose probabilities a face takes with ``feature_spacing`` (inverse-distance weighted)."""
 
-FEATURE_SPACING_MM = 1.2
-"""The default ``feature_spacing``: on ios3d/001_upper 2,457 of 16,000 faces described, then 2,697 disputed ones;
-past 1.2 mm the disputed faces grow and the call is no faster; val + test within 0.3 points of every face described,
-checked at 0.8 and 1.2 mm (docs/RESULTS.md, "End to end", "Speed (per stage)")."""
+FEATURE_SPACING_MM = (1.0, 0.8)
+"""The default ``feature_spacing``: on ios3d/001_upper 3,324 of 16,000 faces described, then 718 of the disputed
+ones (every disputed face after 1.2 mm, the earlier default: 2,457 + 2,697). Val + test within 0.3 points of every
+face described; each spacing pair measured by the warm 16k call and end to end (docs/RESULTS.md, "Speed (per stage)")."""
 
 
 class Segmenter:
@@ -114,11 +114,12 @@ class Segmenter:
     pre_decimate : scans above this many × ``target_faces`` are first brought down to that many by
         a plain quadric collapse (:meth:`toothseg.simplify.Simplifier.pre_decimated`; large scans
         only, not exact), which the orientation and the simplification then start from; None: off.
-    feature_spacing : the features and networks describe first a Poisson-disc subset of the networks'
-        mesh's faces, centroids this many mm apart; every face takes the inverse-distance-weighted
-        probabilities of its ``FEATURE_NEIGHBOURS`` nearest described faces, and the faces where those
-        disagree (:func:`disputed`: near a boundary) are described too (not exact; default
-        :data:`FEATURE_SPACING_MM`); None: every face.
+    feature_spacing : coarse to fine, the spacings (mm) of the passes of the features and networks:
+        the first describes a Poisson-disc subset of the networks' mesh's faces, centroids that far
+        apart; every face not described takes the inverse-distance-weighted probabilities of its
+        ``FEATURE_NEIGHBOURS`` nearest described faces, and each later pass describes a Poisson-disc
+        subset of the faces where those disagree (:func:`disputed`: near a boundary); a spacing of 0
+        describes every face of its pass (not exact; default :data:`FEATURE_SPACING_MM`); None: every face.
     """
 
     def __init__(
@@ -134,7 +135,7 @@ class Segmenter:
         crowns: CrownClassifier | str | Path | bool | None = None,
         review: ReviewModel | str | Path | None = None,
         pre_decimate: float | None = DEFAULT_PRE_DECIMATE,
-        feature_spacing: float | None = FEATURE_SPACING_MM,
+        feature_spacing: Sequence[float] | None = FEATURE_SPACING_MM,
     ) -> None:
         self.model = model
         #: where every file of the model is read from (networks, arch, crowns, review): the directory
@@ -150,7 +151,7 @@ class Segmenter:
         self.crowns = crowns
         self.review = review
         self.pre_decimate = pre_decimate
-        self.feature_spacing = feature_spacing
+        self.feature_spacing = None if feature_spacing is None else tuple(float(x) for x in feature_spacing)
 
     def _bundle(self) -> NetBundle:
         if not isinstance(self.model, NetBundle):
@@ -295,13 +296,22 @@ class Segmenter:
         if self.feature_spacing is None:
             return (small, *described(None))
         c = small.face_centroids
-        first = poisson_select(c, self.feature_spacing)
-        q_teeth, q_type = described(first)
-        near, w = neighbours(c[first], c, FEATURE_NEIGHBOURS)
-        p_teeth, p_type = (spread(q, near, w).astype(np.float32) for q in (q_teeth, q_type))
-        second = np.setdiff1d(np.flatnonzero(disputed(q_teeth.argmax(1)[near], q_type.argmax(1)[near])), first)
-        if len(second):
-            p_teeth[second], p_type[second] = described(second)
+        done = np.zeros(small.n_faces, dtype=bool)  # faces described so far
+        p_teeth = np.zeros((small.n_faces, 2), dtype=np.float32)
+        p_type = np.zeros((small.n_faces, 8), dtype=np.float32)
+        todo = np.arange(small.n_faces)  # the faces the next pass chooses from
+        for spacing in self.feature_spacing:
+            pick = todo if spacing <= 0 else todo[poisson_select(c[todo], spacing)]
+            if len(pick):
+                p_teeth[pick], p_type[pick] = described(pick)
+                done[pick] = True
+            todo = todo[~done[todo]]  # the others take their described neighbours' probabilities
+            if not len(todo):
+                break
+            known = np.flatnonzero(done)
+            near, w = neighbours(c[known], c[todo], FEATURE_NEIGHBOURS)
+            p_teeth[todo], p_type[todo] = (spread(p[known], near, w) for p in (p_teeth, p_type))
+            todo = todo[disputed(p_teeth[known].argmax(1)[near], p_type[known].argmax(1)[near])]
         return small, p_teeth, p_type
 
 

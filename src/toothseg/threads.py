@@ -4,8 +4,10 @@ so that a pool of workers does not oversubscribe the machine."""
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
-__all__ = ["threads_per_worker", "limit_threads"]
+__all__ = ["threads_per_worker", "limit_threads", "numba_threads"]
 
 
 def threads_per_worker(workers: int) -> int:
@@ -24,3 +26,17 @@ def limit_threads(n: int, with_torch: bool = True) -> None:
 
         if torch.get_num_threads() != n:
             torch.set_num_threads(n)
+
+
+@contextmanager
+def numba_threads(n: int) -> Iterator[None]:
+    """numba's parallel loops started from this thread run on ``n`` threads inside the block
+    (numba's count is per calling thread), then on as many as before."""
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)

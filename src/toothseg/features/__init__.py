@@ -31,10 +31,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 
 import numpy as np
 
 from ..mesh import Mesh
+from ..threads import numba_threads
 from . import coords, curvature, geodesic, pca, sdf, shape_context, spin_image
 from ._local import SurfaceSample, neighbourhood_sums, poisson_select, query_faces, surface_sample
 from .cache import FeatureCache
@@ -139,7 +141,8 @@ class FaceFeatures:
         out = np.zeros((rows, N_FEATURES), dtype=np.float32)
         if rows == 0 or not want:
             return out
-        with ThreadPoolExecutor(1) as pool:  # AGD's solves and SDF's rays (C++) beside the numba pass
+        beside = want & {"AGD", "SDF", "DMS"}  # the second thread's blocks: then the numba pass takes one core
+        with ThreadPoolExecutor(1) as pool, numba_threads(1) if beside else nullcontext():
             rest = pool.submit(self._rays_and_distances, faces, out)
             self._neighbourhoods(faces, out)
             rest.result()
@@ -165,14 +168,15 @@ class FaceFeatures:
                 out[:, sl[name]] = self._timed("CUR+PCA+SC+SI", lambda: local[name].from_sums(value, normals))
 
     def _rays_and_distances(self, faces: np.ndarray | None, out: np.ndarray) -> None:
-        """AGD, SDF and DMS (those wanted) into ``out``."""
+        """SDF, DMS and AGD (those wanted) into ``out``; the rays first, beside the surface sample
+        (NumPy, holding the interpreter), then AGD's statistics (NumPy too) beside the numba pass."""
         mesh, want, sl = self.mesh, self.blocks, block_slices()
+        if want & {"SDF", "DMS"}:
+            out[:, sl["SDF"]], out[:, sl["DMS"]] = self._timed("SDF+DMS", lambda: self._sdf(faces))
         if "AGD" in want:
             if self._agd is None:
                 self._agd = self._timed("AGD", lambda: geodesic.VertexStatistics(mesh, VERSIONS[self.version]))
             out[:, sl["AGD"]] = self._timed("AGD", lambda: self._agd.faces(faces))
-        if want & {"SDF", "DMS"}:
-            out[:, sl["SDF"]], out[:, sl["DMS"]] = self._timed("SDF+DMS", lambda: self._sdf(faces))
 
     def _sdf(self, faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         raw = sdf.raw_values(self.mesh, faces)

@@ -119,8 +119,10 @@ def _poisson_kernel(start, order, lo, cell, dims, points, spacing):  # pragma: n
 
 
 def poisson_select(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Indices of a greedy Poisson-disc subset of ``points`` (no two closer than ``spacing``), in index order."""
-    return np.flatnonzero(_poisson_kernel(*build_grid(points, spacing), points, spacing))
+    """Indices of a greedy Poisson-disc subset of ``points`` (no two closer than ``spacing``), in index order.
+    The grid's cells are twice ``spacing`` (a ball spans 2-3 cells a side): a finer grid costs more to
+    build than it saves in distance tests (the cells only find the candidates; the subset is the same)."""
+    return np.flatnonzero(_poisson_kernel(*build_grid(points, 4.0 * spacing), points, spacing))
 
 
 @dataclass(frozen=True)
