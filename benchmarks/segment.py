@@ -100,7 +100,8 @@ def main() -> None:
                          f"pass; a lone 0: every face; default {' '.join(map(str, FEATURE_SPACING_MM))})")
     args = ap.parse_args()
     root = find_shared_data()
-    segmenter = Segmenter(model=args.model, feature_spacing=None if args.feature_spacing == [0] else args.feature_spacing)
+    spacing = None if args.feature_spacing == [0] else args.feature_spacing
+    segmenter = Segmenter(model=args.model, feature_spacing=spacing)
     print(speed(root, segmenter))
     if args.speed_only or root is None:
         return
