@@ -206,8 +206,8 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None, help="shared data folder (default: ../shared/data)")
     ap.add_argument("--only", nargs="+", default=None, metavar="METHOD",
                     help='score only these methods (e.g. "toothseg two-level"); the tables then hold only their rows')
-    ap.add_argument("--tables", nargs="+", default=["test", "turned", "transfer"], choices=["test", "turned", "transfer"],
-                    help="which accuracy tables to score (default: all three)")
+    ap.add_argument("--tables", nargs="*", default=["test", "turned", "transfer"], choices=["test", "turned", "transfer"],
+                    help="which accuracy tables to score (default: all three; none: the speed table alone)")
     ap.add_argument("--no-speed", action="store_true", help="skip the timing table")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per method and case")
     ap.add_argument("--time", nargs=3, metavar=("KIND", "MODEL", "CASE"), help=argparse.SUPPRESS)

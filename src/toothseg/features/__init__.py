@@ -108,8 +108,10 @@ class FaceFeatures:
     blocks, AGD's vertex statistics, and the per-mesh normalisation of SDF and DMS, taken over the
     first call's faces (so a row equals the whole mesh's when the first call describes every face;
     with fewer ``blocks`` to float rounding, the neighbourhood sums being added in another order).
-    AGD's solves and SDF's rays (compiled libraries that release the interpreter) run in a second
-    thread beside the neighbourhood blocks' numba pass: 0.52 s against 0.56 s per warm 16k call.
+    SDF's rays and AGD's solves (compiled libraries; AGD's statistics hold the interpreter) run in a
+    second thread beside the neighbourhood blocks' numba pass, which then runs on one thread (not
+    three threads on two cores): per warm 16k call 0.56 s on one thread, 0.52 s beside it on two
+    threads, 0.40 s on one (with the coarse-to-fine passes; docs/RESULTS.md, "Speed (per stage)").
     ``timings``, if given, receives the seconds spent per stage, summed over calls (``sample`` is
     the surface sample; ``CUR+PCA+SC+SI`` share one ball query per face, ``SDF+DMS`` their rays).
     """
