@@ -109,9 +109,9 @@ class FaceFeatures:
     first call's faces (so a row equals the whole mesh's when the first call describes every face;
     with fewer ``blocks`` to float rounding, the neighbourhood sums being added in another order).
     SDF's rays and AGD's solves (compiled libraries; AGD's statistics hold the interpreter) run in a
-    second thread beside the neighbourhood blocks' numba pass, which then runs on one thread (not
-    three threads on two cores): per warm 16k call 0.56 s on one thread, 0.52 s beside it on two
-    threads, 0.40 s on one (with the coarse-to-fine passes; docs/RESULTS.md, "Speed (per stage)").
+    second thread beside the neighbourhood blocks' numba pass (0.56 → 0.52 s per warm 16k call),
+    which then runs on one thread, not three threads on two cores (0.44 → 0.40 s; docs/RESULTS.md,
+    "Speed (per stage)").
     ``timings``, if given, receives the seconds spent per stage, summed over calls (``sample`` is
     the surface sample; ``CUR+PCA+SC+SI`` share one ball query per face, ``SDF+DMS`` their rays).
     """
