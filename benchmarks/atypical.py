@@ -76,11 +76,12 @@ def main() -> None:
                 continue
             mesh, gt = made
             scan = Mesh(frame.restore_points(mesh.vertices), mesh.faces)
-            pred = seg.segment(scan).labels
-            teeth = [t for t in tooth_overlaps(scan, pred, gt).values() if t["in_gt"]]
+            res = seg.segment(scan)
+            teeth = [t for t in tooth_overlaps(scan, res.labels, gt).values() if t["in_gt"]]
             rows.append({"file": item.name, "source": item.source, "kind": kind, "n": len(teeth),
                          "k": int(sum(t["identified"] for t in teeth)),
-                         "molar_as_premolar": molar_as_premolar(scan, pred, gt)})
+                         "molar_as_premolar": molar_as_premolar(scan, res.labels, gt),
+                         "flag": bool(res.needs_review), "doubt": res.doubt, "signals": res.doubt_signals.tolist()})
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(rows, fh, indent=1)

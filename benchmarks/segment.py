@@ -49,6 +49,7 @@ def accuracy(
                "seconds": sum(seg.timings.values())}
         row |= {s: face_accuracy(item.mesh, seg.stages[s], item.labels) for s in STAGES}
         row |= {k: ev[k] for k in FINAL + COUNTS}
+        row |= {"flag": bool(seg.needs_review), "doubt": seg.doubt, "signals": seg.doubt_signals.tolist()}
         if extra is not None:
             row |= extra(item, seg)
         rows.append(row)

@@ -1,0 +1,104 @@
+"""The review flag on end-to-end cases: which scans hold a tooth not identified, cross-fitted by source.
+
+Cases: what ``benchmarks/segment.py --json`` (whole scans), ``benchmarks/atypical.py --json`` (closed
+extraction spaces, missing teeth) and ``benchmarks/partial.py --dump`` (quadrants, segments, runs) wrote,
+each run through the whole pipeline with the bundled networks; each case carries the review model's
+signals (:func:`toothseg.doubt.scan_signals`) and whether some ground-truth tooth of it was not
+identified. :class:`toothseg.doubt.ReviewModel` is cross-fitted over patients (5 folds) and over sources
+(each held out in turn, the threshold chosen on the other two: a user's scanner is in none of them);
+recall and false alarms per held-out source. ``--save`` writes the review model fitted on every case with
+its threshold from the folds over sources.
+
+Run: ``nice .venv/bin/python benchmarks/review.py --whole W.json --atypical A.json --partial P.pkl
+[--save src/toothseg/models/default/review.json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from toothseg.doubt import SIGNALS, ReviewModel, group_folds
+
+
+def patient(name: str) -> str:
+    """``source/patient`` of a scan's name (``ios3d/001_upper.ply`` → ``ios3d/001``)."""
+    return name.rsplit("_", 1)[0]
+
+
+def load_cases(whole: Path | None, atypical: Path | None, partial: Path | None) -> dict[str, np.ndarray]:
+    """Every case's ``signals`` (N, len(SIGNALS)), ``error``, ``flag`` (the bundled flag), ``source``,
+    ``patient`` and ``kind`` (whole, the atypical variant, the crop kind)."""
+    rows: list[tuple[list[float], bool, bool, str, str, str]] = []
+    if whole is not None:
+        for r in json.loads(whole.read_text())["rows"]:
+            rows.append((r["signals"], r["identification_rate"] < 1.0, r["flag"], r["source"],
+                         patient(r["file"]), "whole"))
+    if atypical is not None:
+        for r in json.loads(atypical.read_text()):
+            rows.append((r["signals"], r["k"] < r["n"], r["flag"], r["source"], patient(r["file"]), r["kind"]))
+    if partial is not None:
+        for kind, rs in pickle.loads(partial.read_bytes())["rows"].items():
+            for r in rs:
+                rows.append((list(r["signals"]), r["error"], r["flag"], r["source"], patient(r["name"]), kind))
+    if not rows:
+        raise SystemExit("no cases: give --whole, --atypical or --partial")
+    sig, err, flag, src, pat, kind = zip(*rows)
+    return {"signals": np.asarray(sig, dtype=np.float64), "error": np.asarray(err, dtype=bool),
+            "flag": np.asarray(flag, dtype=bool), "source": np.asarray(src), "patient": np.asarray(pat),
+            "kind": np.asarray(kind)}
+
+
+def cross_fitted(x: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int, **params) -> np.ndarray:
+    """Out-of-fold review flags: each fold (whole ``groups``) read by the model fitted on the others,
+    whose threshold comes from its own folds over the same kind of groups."""
+    fold = group_folds(groups, folds)
+    flag = np.zeros(len(y), dtype=bool)
+    for f in np.unique(fold):
+        test = fold == f
+        flag[test] = ReviewModel(**params).fit(x[~test], y[~test], groups[~test]).predict(x[test])
+    return flag
+
+
+def rates(flag: np.ndarray, err: np.ndarray) -> str:
+    """``flagged of the cases with an error | of the others`` as counts and shares."""
+    def share(a: np.ndarray, m: np.ndarray) -> str:
+        return f"{a[m].sum()}/{m.sum()} = {100 * a[m].mean():.0f} %" if m.any() else "—"
+    return f"{share(flag, err)} | {share(flag, ~err)}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--whole", type=Path, default=None, help="benchmarks/segment.py --json output")
+    ap.add_argument("--atypical", type=Path, default=None, help="benchmarks/atypical.py --json output")
+    ap.add_argument("--partial", type=Path, default=None, help="benchmarks/partial.py --dump output")
+    ap.add_argument("--false-alarms", type=float, default=0.10, help="the largest share of clean cases flagged")
+    ap.add_argument("--save", type=Path, default=None, help="write the review model fitted on every case here")
+    a = ap.parse_args()
+    c = load_cases(a.whole, a.atypical, a.partial)
+    x, y = c["signals"], c["error"]
+    params = {"false_alarms": a.false_alarms}
+    by_patient = cross_fitted(x, y, c["patient"], 5, **params)
+    by_source = cross_fitted(x, y, c["source"], len(set(c["source"])), **params)
+    print("| cases | cases | with an error | bundled flag: flagged of those / of the others | folds over patients | "
+          "each source held out |\n|---|---|---|---|---|---|")
+    masks = {"all": np.ones(len(y), dtype=bool)}
+    masks |= {f"kind {k}": c["kind"] == k for k in sorted(set(c["kind"]))}
+    masks |= {f"source {s}": c["source"] == s for s in sorted(set(c["source"]))}
+    for name, m in masks.items():
+        print(f"| {name} | {m.sum()} | {y[m].sum()} | {rates(c['flag'][m], y[m])} | "
+              f"{rates(by_patient[m], y[m])} | {rates(by_source[m], y[m])} |")
+    final = ReviewModel(**params).fit(x, y, c["source"])
+    print(f"\nfitted on every case, threshold from the folds over sources {final.threshold_:.4f}; coefficients "
+          + ", ".join(f"{s} {w:+.2f}" for s, w in zip(SIGNALS, final.fit_.coef)))
+    if a.save is not None:
+        final.save(a.save)
+        print(f"review model: {a.save}")
+
+
+if __name__ == "__main__":
+    main()
