@@ -26,7 +26,7 @@ from toothseg.fdi import tooth_type
 from toothseg.metrics import tooth_overlaps
 from toothseg.mesh import Mesh
 from toothseg.orient import canonical_frame
-from toothseg.pipeline import Segmenter
+from toothseg.pipeline import FEATURE_SPACING_MM, Segmenter
 from toothseg.synth.atypical import close_spaces, remove_crown
 
 KINDS = ("extraction 4s", "extraction 5s", "missing 6", "missing 2", "missing 3")
@@ -63,8 +63,10 @@ def main() -> None:
     ap.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS)
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--json", default=None, help="also write the per-case rows here")
+    ap.add_argument("--feature-spacing", type=float, nargs="+", default=list(FEATURE_SPACING_MM), metavar="MM",
+                    help="Segmenter(feature_spacing=MM...) (a lone 0: every face)")
     a = ap.parse_args()
-    seg = Segmenter(model=a.model)
+    seg = Segmenter(model=a.model, feature_spacing=None if a.feature_spacing == [0] else a.feature_spacing)
     items = list(SharedDataset(find_shared_data(), split=a.splits))[:a.limit]
     rows = []
     for i, item in enumerate(track(items, description=f"{len(items)} scans × {len(a.kinds)} variants")):

@@ -84,8 +84,9 @@ def main() -> None:
     params = {"false_alarms": a.false_alarms}
     by_patient = cross_fitted(x, y, c["patient"], 5, **params)
     by_source = cross_fitted(x, y, c["source"], len(set(c["source"])), **params)
-    print("| cases | cases | with an error | bundled flag: flagged of those / of the others | folds over patients | "
-          "each source held out |\n|---|---|---|---|---|---|")
+    print("| cases | cases | with an error | bundled flag: flagged of those | of the others | folds over patients: "
+          "flagged of those | of the others | each source held out: flagged of those | of the others |\n"
+          + "|---" * 9 + "|")
     masks = {"all": np.ones(len(y), dtype=bool)}
     masks |= {f"kind {k}": c["kind"] == k for k in sorted(set(c["kind"]))}
     masks |= {f"source {s}": c["source"] == s for s in sorted(set(c["source"]))}

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from toothseg.doubt import SIGNALS, ReviewModel, group_folds, load_review_model, scan_signals
+from toothseg.doubt import SIGNALS, ReviewModel, group_folds, load_review_model, mirror_mismatches, scan_signals
 from toothseg.fdi import tooth_type
 from toothseg.mesh import Mesh
 from toothseg.numbering import ArchModel
@@ -41,6 +41,18 @@ def test_signals_of_a_sure_and_an_unsure_numbering(arch_model):
     unsure = dict(zip(SIGNALS, scan_signals(arch_model.number(moved, np.where(keep, 15, 0),
                                                               np.full((a.mesh.n_faces, 8), 1 / 8), jaw="upper"))))
     assert unsure["weakest_tooth"] < s["weakest_tooth"] - 2 and unsure["numbering"] < s["numbering"]
+
+
+def test_mirror_mismatches_find_a_shifted_side():
+    """Upper jaw (the patient's left at +x): 11-16 on the right, 21-26 mirrored on the left."""
+    x = np.array([4.0, 12.0, 18.0, 23.0, 28.0, 35.0])
+    xy = np.c_[np.r_[-x, x], np.r_[-np.arange(6.0), -np.arange(6.0)] * 5, np.zeros(12)]
+    right, left = np.arange(11, 17), np.arange(21, 27)
+    assert mirror_mismatches(xy, np.r_[right, left]) == 0
+    shifted = np.r_[right[:3], right[4:], 17]  # 14 skipped: the right side one position on from the canine
+    assert mirror_mismatches(xy, np.r_[shifted, left]) == 3
+    assert mirror_mismatches(xy[:6], right) == 0  # one side only: nothing to compare
+    assert mirror_mismatches(xy + np.array([20.0, 0, 0]), np.r_[shifted, left]) <= 3  # far off the midline: fewer matched
 
 
 def _toy(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -24,19 +24,23 @@ import numpy as np
 
 from .crowns import crown_class
 from .errors import reading
-from .fdi import tooth_type
+from .fdi import is_left, tooth_type
 from .io.atomic import write_text_atomic
 from .nets.predict import default_model_dir, model_file
 from .numbering import Numbering, fdi_position
 
-__all__ = ["SIGNALS", "REVIEW_FILE", "scan_signals", "group_folds", "ReviewModel", "load_review_model"]
+__all__ = ["SIGNALS", "MIRROR_MM", "REVIEW_FILE", "scan_signals", "mirror_mismatches", "group_folds", "ReviewModel", "load_review_model"]
 
 #: the review model's file in a model directory (beside the chain model)
 REVIEW_FILE = "review.json"
 
 #: names of :func:`scan_signals`' entries, in order
 SIGNALS = ("numbering", "weakest_tooth", "jaw", "crown_doubt", "crown_disagreements", "type_doubt",
-           "type_disagreements", "size_doubt", "not_a_crown", "fragments", "repeats", "gaps", "n_teeth")
+           "type_disagreements", "size_doubt", "not_a_crown", "fragments", "repeats", "gaps", "n_teeth",
+           "crown_contrast", "type_contrast", "mirror_mismatch")
+
+#: a tooth's mirror image (x negated) is matched to a tooth of the other side within this distance (mm)
+MIRROR_MM = 4.0
 
 _EPS = 1e-9
 
@@ -54,7 +58,11 @@ def scan_signals(num: Numbering) -> np.ndarray:
     types; how much better some tooth's widths fit another number than its own
     (:attr:`toothseg.numbering.Numbering.size_doubt`); the largest "not a crown" probability;
     instances under half the median area, repeated positions (one tooth in two pieces), positions
-    skipped inside the chain; and the count of teeth."""
+    skipped inside the chain; and the count of teeth. Three read the scan against itself, so that a
+    lab whose scans leave every network less sure does not look wrong throughout: the crown's and
+    the face types' largest log-ratio minus its median over the teeth (one tooth or one side against
+    the rest), and the teeth whose mirror image across the midline (canonical x = 0) lies within
+    :data:`MIRROR_MM` of a tooth of the other side numbered as another type (a shifted side)."""
     d = num.evidence
     k = len(num.tooth_fdi)
     out = dict.fromkeys(SIGNALS, 0.0)
@@ -69,12 +77,17 @@ def scan_signals(num: Numbering) -> np.ndarray:
         cp = d.crown_prob if d.crown_prob_rev is None else np.maximum(d.crown_prob, d.crown_prob_rev)
         chosen = cp[np.arange(k), crown_class(num.tooth_fdi)]
         best = cp[:, 1:].max(1)
-        out["crown_doubt"] = float(np.max(np.log(best + _EPS) - np.log(chosen + _EPS)))
+        ratio = np.log(best + _EPS) - np.log(chosen + _EPS)
+        out["crown_doubt"] = float(np.max(ratio))
+        out["crown_contrast"] = float(np.max(ratio) - np.median(ratio))
         out["crown_disagreements"] = float(np.sum(chosen < best))
         out["not_a_crown"] = float(cp[:, 0].max())
     tp = d.type_prob
     chosen_t = tp[np.arange(k), tooth_type(num.tooth_fdi) - 1]
-    out["type_doubt"] = float(np.max(np.log(tp.max(1) + _EPS) - np.log(chosen_t + _EPS)))
+    ratio_t = np.log(tp.max(1) + _EPS) - np.log(chosen_t + _EPS)
+    out["type_doubt"] = float(np.max(ratio_t))
+    out["type_contrast"] = float(np.max(ratio_t) - np.median(ratio_t))
+    out["mirror_mismatch"] = float(mirror_mismatches(d.centroid, num.tooth_fdi))
     out["type_disagreements"] = float(np.sum(chosen_t < tp.max(1)))
     out["size_doubt"] = float(num.size_doubt)
     out["fragments"] = float(np.sum(d.weight < 0.5))
@@ -82,6 +95,21 @@ def scan_signals(num: Numbering) -> np.ndarray:
     out["repeats"] = float(np.sum(np.diff(pos) == 0))
     out["gaps"] = float(np.sum(np.clip(np.diff(pos) - 1, 0, None)))
     return np.array([out[s] for s in SIGNALS])
+
+
+def mirror_mismatches(centroid: np.ndarray, fdi: np.ndarray, reach: float = MIRROR_MM) -> int:
+    """Teeth (FDI numbers ``fdi`` at canonical ``centroid`` (K, 3)) whose mirror image across x = 0
+    has a tooth of the other side within ``reach`` mm (in the occlusal plane) of another type."""
+    fdi = np.asarray(fdi)
+    left = is_left(fdi)
+    if left.all() or not left.any():
+        return 0
+    xy = np.asarray(centroid, dtype=np.float64)[:, :2]
+    mirror = xy[left] * np.array([-1.0, 1.0])
+    dist = np.linalg.norm(mirror[:, None] - xy[~left][None], axis=2)
+    near = dist.argmin(axis=1)
+    hit = dist[np.arange(len(near)), near] <= reach
+    return int(np.sum(hit & (tooth_type(fdi[left]) != tooth_type(fdi[~left][near]))))
 
 
 @dataclass
