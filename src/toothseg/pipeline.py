@@ -83,11 +83,11 @@ class Segmentation:
 FEATURE_NEIGHBOURS = 3
 """Described faces whose probabilities a face takes with ``feature_spacing`` (inverse-distance weighted)."""
 
-FEATURE_SPACING_MM = (1.0, 0.8)
-"""The default ``feature_spacing``: on ios3d/001_upper 3,324 of 16,000 faces described, then 718 of the disputed
+FEATURE_SPACING_MM = (1.0, 0.6)
+"""The default ``feature_spacing``: on ios3d/001_upper 3,324 of 16,000 faces described, then 1,044 of the disputed
 ones (every disputed face after 1.2 mm, the earlier default: 2,457 + 2,697). Val + test within 0.3 points of every
-face described; each spacing pair measured by the warm 16k call and end to end (docs/RESULTS.md, "Speed (per
-stage)")."""
+face described, and no molar called a premolar in ≥ 98 % of the atypical cases; each spacing pair measured by the
+warm 16k call, end to end and on the atypical cases (docs/RESULTS.md, "Speed (per stage)")."""
 
 
 class Segmenter:
