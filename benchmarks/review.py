@@ -6,11 +6,13 @@ each run through the whole pipeline with the bundled networks; each case carries
 signals (:func:`toothseg.doubt.scan_signals`) and whether some ground-truth tooth of it was not
 identified. :class:`toothseg.doubt.ReviewModel` is cross-fitted over patients (5 folds) and over sources
 (each held out in turn, the threshold chosen on the other two: a user's scanner is in none of them);
-recall and false alarms per held-out source. ``--save`` writes the review model fitted on every case with
-its threshold from the folds over sources.
+recall and false alarms per held-out source. ``--select`` chooses the signals the model reads by forward
+selection on the folds over sources (each step adds the signal that most raises recall minus false alarms
+there; the figures of the chosen set are therefore optimistic), ``--signals`` names them. ``--save`` writes
+the review model fitted on every case with its threshold from the folds over sources.
 
 Run: ``nice .venv/bin/python benchmarks/review.py --whole W.json --atypical A.json --partial P.pkl
-[--save src/toothseg/models/default/review.json]``
+[--select | --signals S ...] [--save src/toothseg/models/default/review.json]``
 """
 
 from __future__ import annotations
@@ -64,6 +66,25 @@ def cross_fitted(x: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int, *
     return flag
 
 
+def select_signals(x: np.ndarray, y: np.ndarray, sources: np.ndarray, **params) -> list[str]:
+    """Forward selection: add the signal that most raises recall minus false alarms out of fold over
+    ``sources``, until none does; each step printed."""
+    chosen: list[str] = []
+    best = -np.inf
+    while True:
+        scores = {}
+        for s in SIGNALS:
+            if s not in chosen:
+                flag = cross_fitted(x, y, sources, len(set(sources)), signals=(*chosen, s), **params)
+                scores[s] = flag[y].mean() - flag[~y].mean()
+        if not scores or max(scores.values()) <= best + 1e-9:
+            return chosen
+        s = max(scores, key=scores.get)
+        chosen.append(s)
+        best = scores[s]
+        print(f"selection: + {s}: recall minus false alarms, each source held out, {best:.3f}")
+
+
 def rates(flag: np.ndarray, err: np.ndarray) -> str:
     """``flagged of the cases with an error | of the others`` as counts and shares."""
     def share(a: np.ndarray, m: np.ndarray) -> str:
@@ -77,11 +98,16 @@ def main() -> None:
     ap.add_argument("--atypical", type=Path, default=None, help="benchmarks/atypical.py --json output")
     ap.add_argument("--partial", type=Path, default=None, help="benchmarks/partial.py --dump output")
     ap.add_argument("--false-alarms", type=float, default=0.10, help="the largest share of clean cases flagged")
+    ap.add_argument("--signals", nargs="+", default=None, choices=SIGNALS, help="the signals read (default: all)")
+    ap.add_argument("--select", action="store_true", help="choose the signals by forward selection (module docstring)")
     ap.add_argument("--save", type=Path, default=None, help="write the review model fitted on every case here")
     a = ap.parse_args()
     c = load_cases(a.whole, a.atypical, a.partial)
     x, y = c["signals"], c["error"]
     params = {"false_alarms": a.false_alarms}
+    if a.select:
+        a.signals = select_signals(x, y, c["source"], **params)
+    params["signals"] = a.signals
     by_patient = cross_fitted(x, y, c["patient"], 5, **params)
     by_source = cross_fitted(x, y, c["source"], len(set(c["source"])), **params)
     print("| cases | cases | with an error | bundled flag: flagged of those | of the others | folds over patients: "
@@ -95,7 +121,7 @@ def main() -> None:
               f"{rates(by_patient[m], y[m])} | {rates(by_source[m], y[m])} |")
     final = ReviewModel(**params).fit(x, y, c["source"])
     print(f"\nfitted on every case, threshold from the folds over sources {final.threshold_:.4f}; coefficients "
-          + ", ".join(f"{s} {w:+.2f}" for s, w in zip(SIGNALS, final.fit_.coef)))
+          + ", ".join(f"{s} {w:+.2f}" for s, w in zip(final.signals, final.fit_.coef)))
     if a.save is not None:
         final.save(a.save)
         print(f"review model: {a.save}")

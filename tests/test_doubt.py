@@ -94,13 +94,30 @@ def test_save_load_round_trip(tmp_path):
     x, y = _toy(300, 2)
     m = ReviewModel(l2=2.0).fit(x, y)
     back = ReviewModel.load(m.save(tmp_path / "review.json"))
-    assert back.threshold_ == m.threshold_ and back.l2 == 2.0
+    assert back.threshold_ == m.threshold_ and back.l2 == 2.0 and back.signals == SIGNALS
     assert np.allclose(back.predict_proba(x), m.predict_proba(x))
     doc = json.loads((tmp_path / "review.json").read_text())
-    doc["signals"] = doc["signals"][:-1]
+    doc["signals"][-1] = "no_such_signal"
     (tmp_path / "other.json").write_text(json.dumps(doc))
-    with pytest.raises(ValueError, match="other signals"):
+    with pytest.raises(ValueError, match="unknown signals"):
         ReviewModel.load(tmp_path / "other.json")
+    doc["signals"] = list(SIGNALS[:-1])
+    (tmp_path / "short.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="coefficients"):
+        ReviewModel.load(tmp_path / "short.json")
+
+
+def test_review_model_reads_only_its_signals(tmp_path):
+    """A model of two signals takes whole signal vectors and ignores the other entries."""
+    x, y = _toy(400, 3)
+    m = ReviewModel(signals=(SIGNALS[0], SIGNALS[3])).fit(x, y)
+    noisy = x.copy()
+    noisy[:, [1, 2, 4]] = 1e3
+    assert np.allclose(m.predict_proba(noisy), m.predict_proba(x))
+    assert np.allclose(ReviewModel.load(m.save(tmp_path / "two.json")).predict_proba(x), m.predict_proba(x))
+    assert m.predict(x)[y].mean() > 0.6 and m.predict(x)[~y].mean() <= 0.15
+    with pytest.raises(ValueError, match="unknown signals"):
+        ReviewModel(signals=("numbering", "bogus"))
 
 
 def test_bundled_review_model_loads_for_every_bundled_model():

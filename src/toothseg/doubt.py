@@ -37,7 +37,7 @@ REVIEW_FILE = "review.json"
 #: names of :func:`scan_signals`' entries, in order
 SIGNALS = ("numbering", "weakest_tooth", "jaw", "crown_doubt", "crown_disagreements", "type_doubt",
            "type_disagreements", "size_doubt", "not_a_crown", "fragments", "repeats", "gaps", "n_teeth",
-           "crown_contrast", "type_contrast", "mirror_mismatch")
+           "mirror_mismatch")
 
 #: a tooth's mirror image (x negated) is matched to a tooth of the other side within this distance (mm)
 MIRROR_MM = 4.0
@@ -58,11 +58,9 @@ def scan_signals(num: Numbering) -> np.ndarray:
     types; how much better some tooth's widths fit another number than its own
     (:attr:`toothseg.numbering.Numbering.size_doubt`); the largest "not a crown" probability;
     instances under half the median area, repeated positions (one tooth in two pieces), positions
-    skipped inside the chain; and the count of teeth. Three read the scan against itself, so that a
-    lab whose scans leave every network less sure does not look wrong throughout: the crown's and
-    the face types' largest log-ratio minus its median over the teeth (one tooth or one side against
-    the rest), and the teeth whose mirror image across the midline (canonical x = 0) lies within
-    :data:`MIRROR_MM` of a tooth of the other side numbered as another type (a shifted side)."""
+    skipped inside the chain; the count of teeth; and the teeth whose mirror image across the
+    midline (canonical x = 0) lies within :data:`MIRROR_MM` of a tooth of the other side numbered as
+    another type (a shifted side, read from the geometry and the numbers alone)."""
     d = num.evidence
     k = len(num.tooth_fdi)
     out = dict.fromkeys(SIGNALS, 0.0)
@@ -77,16 +75,12 @@ def scan_signals(num: Numbering) -> np.ndarray:
         cp = d.crown_prob if d.crown_prob_rev is None else np.maximum(d.crown_prob, d.crown_prob_rev)
         chosen = cp[np.arange(k), crown_class(num.tooth_fdi)]
         best = cp[:, 1:].max(1)
-        ratio = np.log(best + _EPS) - np.log(chosen + _EPS)
-        out["crown_doubt"] = float(np.max(ratio))
-        out["crown_contrast"] = float(np.max(ratio) - np.median(ratio))
+        out["crown_doubt"] = float(np.max(np.log(best + _EPS) - np.log(chosen + _EPS)))
         out["crown_disagreements"] = float(np.sum(chosen < best))
         out["not_a_crown"] = float(cp[:, 0].max())
     tp = d.type_prob
     chosen_t = tp[np.arange(k), tooth_type(num.tooth_fdi) - 1]
-    ratio_t = np.log(tp.max(1) + _EPS) - np.log(chosen_t + _EPS)
-    out["type_doubt"] = float(np.max(ratio_t))
-    out["type_contrast"] = float(np.max(ratio_t) - np.median(ratio_t))
+    out["type_doubt"] = float(np.max(np.log(tp.max(1) + _EPS) - np.log(chosen_t + _EPS)))
     out["mirror_mismatch"] = float(mirror_mismatches(d.centroid, num.tooth_fdi))
     out["type_disagreements"] = float(np.sum(chosen_t < tp.max(1)))
     out["size_doubt"] = float(num.size_doubt)
@@ -158,19 +152,26 @@ class ReviewModel:
     false_alarms : the largest share of scans without an error that the threshold may flag.
     folds : folds (over ``groups``, e.g. patients or sources; at most one per group) of the
         cross-fitting that chooses the threshold.
+    signals : the :data:`SIGNALS` it reads (None: all); its inputs are always whole
+        :func:`scan_signals` vectors.
     """
 
-    def __init__(self, l2: float = 1.0, false_alarms: float = 0.10, folds: int = 5) -> None:
+    def __init__(self, l2: float = 1.0, false_alarms: float = 0.10, folds: int = 5,
+                 signals: tuple[str, ...] | list[str] | None = None) -> None:
         self.l2 = l2
         self.false_alarms = false_alarms
         self.folds = folds
+        self.signals = tuple(SIGNALS if signals is None else signals)
+        if unknown := set(self.signals) - set(SIGNALS):
+            raise ValueError(f"unknown signals: {', '.join(sorted(unknown))}")
+        self._cols = np.array([SIGNALS.index(s) for s in self.signals], dtype=np.int64)
         self.fit_: _Fit | None = None
         self.threshold_ = 0.5
 
     def fit(self, x: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None) -> "ReviewModel":
         """Fit on (N, len(SIGNALS)) signals and (N,) error indicators; the threshold from the
         out-of-fold probabilities of the cross-fitting over ``groups`` (default: each scan its own)."""
-        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=bool)
+        x, y = np.asarray(x, dtype=np.float64)[:, self._cols], np.asarray(y, dtype=bool)
         groups = np.arange(len(y)) if groups is None else np.asarray(groups)
         k = min(self.folds, len(np.unique(groups)))  # fewer groups (e.g. sources): each held out in turn
         fold = group_folds(groups, k)
@@ -199,7 +200,7 @@ class ReviewModel:
         """(N,) probability that a scan holds a numbering error."""
         if self.fit_ is None:
             raise RuntimeError("ReviewModel is not fitted")
-        return self._proba(self.fit_, np.atleast_2d(x))
+        return self._proba(self.fit_, np.atleast_2d(np.asarray(x, dtype=np.float64))[:, self._cols])
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """(N,) review flags: P(error) above :attr:`threshold_`."""
@@ -211,7 +212,7 @@ class ReviewModel:
         if f is None:
             raise RuntimeError("ReviewModel is not fitted")
         doc = {"params": {"l2": self.l2, "false_alarms": self.false_alarms, "folds": self.folds},
-               "signals": list(SIGNALS), "mean": f.mean.tolist(), "scale": f.scale.tolist(),
+               "signals": list(self.signals), "mean": f.mean.tolist(), "scale": f.scale.tolist(),
                "coef": f.coef.tolist(), "intercept": f.intercept, "threshold": self.threshold_}
         write_text_atomic(path, json.dumps(doc, indent=1))
         return Path(path)
@@ -219,9 +220,11 @@ class ReviewModel:
     @classmethod
     def load(cls, path: str | Path) -> "ReviewModel":
         doc = json.loads(Path(path).read_text())
-        if tuple(doc["signals"]) != SIGNALS:
-            raise ValueError(f"{path}: review model of other signals ({doc['signals']})")
-        m = cls(**doc["params"])
+        if unknown := set(doc["signals"]) - set(SIGNALS):
+            raise ValueError(f"{path}: review model of unknown signals ({', '.join(sorted(unknown))})")
+        m = cls(**doc["params"], signals=doc["signals"])
+        if not len(doc["coef"]) == len(doc["mean"]) == len(doc["scale"]) == len(m.signals):
+            raise ValueError(f"{path}: {len(doc['coef'])} coefficients for {len(m.signals)} signals")
         m.fit_ = _Fit(*(np.asarray(doc[k], dtype=np.float64) for k in ("mean", "scale", "coef")), float(doc["intercept"]))
         m.threshold_ = float(doc["threshold"])
         return m
