@@ -18,12 +18,13 @@ network:
   anterior segment 13–23 / 33–43, each posterior segment 4–7(8)), turned by a random angle about
   the occlusal axis and moved;
 * ``--review``: the per-tooth calibration and the review model (:mod:`toothseg.doubt`) over all
-  of these, cross-fitted over patients (recall and false alarms of the flag, reliability diagrams).
+  of these, cross-fitted over patients (recall and false alarms of the flag, reliability diagrams);
+  the bundled review model is fitted on end-to-end cases instead (``benchmarks/review.py``).
 
     nice .venv/bin/python benchmarks/crowns.py --runs /work/cache/numbering-valtest.pkl \\
         [--crowns MODEL_DIR] [--arch DIR_OR_JSON] [--tables gt numbering extraction third partial] [--sweep]
-        [--review [--save-review JSON] [--plot PNG] [--dump PKL]]
-    nice .venv/bin/python benchmarks/crowns.py --from-dump PKL [--by source] [--save-review JSON] [--plot PNG]
+        [--review [--plot PNG] [--dump PKL]]
+    nice .venv/bin/python benchmarks/crowns.py --from-dump PKL [--by source] [--plot PNG]
 """
 
 from __future__ import annotations
@@ -250,13 +251,11 @@ def score_all(cases: list[Case], model: ArchModel, crowns, temps: tuple[float, .
     return {"cases": [(c.name, c.split, c.kind, patient(c)) for c in cases], "runs": runs}
 
 
-def review(scored: dict, folds: int, save: Path | None, plot: Path | None, by: str = "patient") -> None:
+def review(scored: dict, folds: int, plot: Path | None, by: str = "patient") -> None:
     """Per-tooth calibration (the chain model's temperature) and the review model
     (:class:`toothseg.doubt.ReviewModel`) on :func:`score_all`'s cases, both cross-fitted over
     their patients: each fold's temperature and review model (whose threshold comes from its own
-    inner folds) fitted on the other folds and read on it. With ``save``, the review model fitted
-    on every case (at the temperature chosen on every case) is written there; with ``plot``, the
-    reliability diagrams. ``by="source"``: the folds, outer and inner, are the sources instead (each
+    inner folds) fitted on the other folds and read on it; with ``plot``, the reliability diagrams. ``by="source"``: the folds, outer and inner, are the sources instead (each
     held out in turn, as a user's scanner is in none of them), with the rates per held-out source."""
     runs = scored["runs"]
     temps = tuple(sorted(runs))
@@ -310,9 +309,6 @@ def review(scored: dict, folds: int, save: Path | None, plot: Path | None, by: s
     final = ReviewModel().fit(xa, ea, groups)
     print(f"\nfitted on every case (temperature {best_t}): threshold {final.threshold_:.4f}; coefficients "
           + ", ".join(f"{s} {c:+.2f}" for s, c in zip(SIGNALS, final.fit_.coef)))
-    if save is not None:
-        final.save(save)
-        print(f"review model: {save}")
     if plot is not None:
         import matplotlib
         matplotlib.use("Agg")
@@ -362,7 +358,6 @@ def main() -> None:
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--by", choices=("patient", "source"), default="patient",
                     help="--review's folds: over patients (default) or each source held out in turn")
-    ap.add_argument("--save-review", type=Path, default=None, help="with --review: write the review model (JSON)")
     ap.add_argument("--plot", type=Path, default=None, help="with --review: the reliability diagrams (PNG)")
     ap.add_argument("--dump", type=Path, default=None, help="with --review: every case's scores (pickle)")
     ap.add_argument("--from-dump", type=Path, default=None, help="--review on the scores of an earlier --dump")
@@ -372,7 +367,7 @@ def main() -> None:
     if args.from_dump is not None:  # the temperatures asked for (and 1) of those scored
         scored = pickle.loads(args.from_dump.read_bytes())
         scored["runs"] = {t: r for t, r in scored["runs"].items() if t in set(args.temperatures) | {1.0}}
-        review(scored, args.folds, args.save_review, args.plot, args.by)
+        review(scored, args.folds, args.plot, args.by)
         return
     if args.runs is None:
         ap.error("--runs is needed (or --from-dump)")
@@ -399,7 +394,7 @@ def main() -> None:
         scored = score_all(every, arch, cached, tuple(sorted(set(args.temperatures) | {1.0})))
         if args.dump is not None:
             args.dump.write_bytes(pickle.dumps(scored))
-        review(scored, args.folds, args.save_review, args.plot, args.by)
+        review(scored, args.folds, args.plot, args.by)
         return
     if "gt" in args.tables:
         table_gt(cases, crowns)

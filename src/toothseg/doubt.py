@@ -7,11 +7,13 @@ hold an error. A scan's doubt is read instead from several signals of the number
 network (:mod:`toothseg.crowns`), the pooled face types and the teeth's widths disagree with the
 numbers chosen;
 teeth the crown network finds unlike a crown; fragments, repeated positions and gaps in the
-chain. :class:`ReviewModel` is a logistic regression over them, fitted on scans held out from
-every network's training (``benchmarks/crowns.py --review``: the val and test scans and the
-extraction and partial cases simulated from them, cross-fitted over patients); its output is the
-probability that some tooth of the scan is misnumbered, and its threshold is chosen on held-out
-folds for at most :attr:`ReviewModel.false_alarms` of the scans without an error flagged.
+chain; teeth whose mirror image across the midline meets a tooth numbered as another type.
+:class:`ReviewModel` is a logistic regression over some of them, fitted on cases held out from
+every network's training (``benchmarks/review.py``: the val and test scans, their atypical
+variants and crops, each run end to end; the signals and the threshold chosen with each source
+held out in turn, as a user's scanner is in none of ours); its output is the probability that
+some tooth of the scan is not identified, and its threshold is chosen on held-out folds for at
+most :attr:`ReviewModel.false_alarms` of the scans without an error flagged.
 """
 
 from __future__ import annotations
