@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import numba
 import torch
 
-from toothseg.threads import limit_threads, threads_per_worker
+from toothseg.threads import THREAD_VARIABLES, limit_threads, threads_per_worker, worker_environment
 
 
 def test_threads_per_worker() -> None:
@@ -30,3 +32,18 @@ def test_limit_threads_sets_numba_and_torch() -> None:
     finally:
         numba.set_num_threads(before[0])
         torch.set_num_threads(before[1])
+
+
+def test_limit_threads_leaves_torch_unloaded() -> None:
+    """A pool worker that never runs torch does not import it."""
+    code = "import sys; from toothseg.threads import limit_threads; limit_threads(1); print('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split() == ["False"]
+
+
+def test_worker_environment_reaches_started_processes_and_is_restored() -> None:
+    code = "import os; print(' '.join(os.environ[k] for k in %r))" % (THREAD_VARIABLES,)
+    before = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    with worker_environment(1):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["1"] * len(THREAD_VARIABLES)
+    assert {k: os.environ.get(k) for k in THREAD_VARIABLES} == before

@@ -39,7 +39,7 @@ from pathlib import Path
 from .errors import InputError
 from .io import READ_FORMATS, atomic_path, write_text_atomic
 from .pipeline import Segmenter, segment_file
-from .threads import limit_threads, threads_per_worker
+from .threads import limit_threads, threads_per_worker, worker_environment
 
 __all__ = ["SUMMARY", "TEETH_CSV", "BOLTON_CSV", "SAVE_EVERY_S", "COLUMNS", "Row", "find_scans", "run_batch",
            "read_summary", "write_summary", "write_measurement_tables"]
@@ -319,8 +319,10 @@ def _executor(kind: str, workers: int, scheduler: str | None) -> Iterator[tuple[
     of ``workers`` (local) or a Dask client's executor (dask)."""
     if kind == "local":
         # spawn, not fork: torch's and numba's threads may already run in this process
-        with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=limit_threads, initargs=(threads_per_worker(workers),)) as pool:
+        n = threads_per_worker(workers)
+        with worker_environment(n), cf.ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("spawn"), initializer=limit_threads, initargs=(n,)
+        ) as pool:
             yield pool, _run_job
         return
     try:

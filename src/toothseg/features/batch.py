@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import atomic_path
-from ..threads import limit_threads, threads_per_worker
+from ..threads import limit_threads, threads_per_worker, worker_environment
 from .cache import FeatureCache
 from .normalize import FeatureNormalizer, fit_normalizer
 
@@ -100,8 +100,9 @@ def compute_files(
                TextColumn("{task.description}"))
     # spawn, not fork: numba's OpenMP threads may already run in this process
     ctx = multiprocessing.get_context("spawn")
-    with Progress(*columns, disable=not progress) as bar, ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=limit_threads, initargs=(threads_per_worker(workers), False)
+    n = threads_per_worker(workers)
+    with Progress(*columns, disable=not progress) as bar, worker_environment(n), ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=limit_threads, initargs=(n, False)
     ) as pool:
         task = bar.add_task("", total=len(names))
         futures = {pool.submit(_one, p, str(out), orient): p for p in names}
