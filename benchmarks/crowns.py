@@ -255,7 +255,8 @@ def review(scored: dict, folds: int, plot: Path | None, by: str = "patient") -> 
     """Per-tooth calibration (the chain model's temperature) and the review model
     (:class:`toothseg.doubt.ReviewModel`) on :func:`score_all`'s cases, both cross-fitted over
     their patients: each fold's temperature and review model (whose threshold comes from its own
-    inner folds) fitted on the other folds and read on it; with ``plot``, the reliability diagrams. ``by="source"``: the folds, outer and inner, are the sources instead (each
+    inner folds) fitted on the other folds and read on it; with ``plot``, the reliability diagrams.
+    ``by="source"``: the folds, outer and inner, are the sources instead (each
     held out in turn, as a user's scanner is in none of them), with the rates per held-out source."""
     runs = scored["runs"]
     temps = tuple(sorted(runs))

@@ -37,7 +37,8 @@ def test_limit_threads_sets_numba_and_torch() -> None:
 def test_limit_threads_leaves_torch_unloaded() -> None:
     """A pool worker that never runs torch does not import it."""
     code = "import sys; from toothseg.threads import limit_threads; limit_threads(1); print('torch' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split() == ["False"]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False"]
 
 
 def test_worker_environment_reaches_started_processes_and_is_restored() -> None:

@@ -31,7 +31,8 @@ from .io.atomic import write_text_atomic
 from .nets.predict import default_model_dir, model_file
 from .numbering import Numbering, fdi_position
 
-__all__ = ["SIGNALS", "MIRROR_MM", "REVIEW_FILE", "scan_signals", "mirror_mismatches", "group_folds", "ReviewModel", "load_review_model"]
+__all__ = ["SIGNALS", "MIRROR_MM", "REVIEW_FILE", "scan_signals", "mirror_mismatches", "group_folds", "ReviewModel",
+           "load_review_model"]
 
 #: the review model's file in a model directory (beside the chain model)
 REVIEW_FILE = "review.json"
