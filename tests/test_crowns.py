@@ -127,19 +127,31 @@ class _SaysMolar:
         return out
 
 
-def test_missed_crown_recovered():
-    """A tooth the label optimisation left gingiva, its faces 0.3 likely tooth: a candidate; made a
-    tooth (of the network's type) when the crown network is sure, left alone when it is unsure or
-    says gingiva."""
+def _lost(tooth: int) -> tuple:
+    """A synthetic arch whose ``tooth`` the label optimisation left gingiva, its faces 0.3 likely tooth."""
     a = make_arch("upper", n_faces=6000, seed=4, third_molars=True)
     types = np.where(a.labels > 0, a.labels % 10, 0)
-    lost = a.labels == 28
+    lost = a.labels == tooth
     types[lost] = 0
     p_tooth = np.where(a.labels > 0, 0.95, 0.02)
     p_tooth[lost] = 0.3
+    return a, types, lost, p_tooth
+
+
+def test_missed_crown_recovered():
+    """A missed tooth between two others: a candidate; made a tooth (of the network's type) when the
+    crown network is sure, left alone when it is unsure or says gingiva."""
+    a, types, lost, p_tooth = _lost(26)
     cand = crown_candidates(a.mesh, types, p_tooth)
     assert cand.max() == 1 and np.all(cand[lost] == 1) and not cand[~lost].any()
     sure = recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth)
     assert np.all(sure[lost] == 8) and np.array_equal(sure[~lost], types[~lost])
     for unsure in (0.3, 0.05):
         assert np.array_equal(recover_crowns(_SaysMolar(unsure), a.mesh, types, p_tooth), types)
+
+
+def test_missed_crown_beyond_the_last_tooth_only_with_ends():
+    """A candidate behind the last molar (a third molar, or a cast's retromolar pad) is read only with ``ends``."""
+    a, types, lost, p_tooth = _lost(28)
+    assert np.array_equal(recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth), types)
+    assert np.all(recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth, ends=True)[lost] == 8)

@@ -420,9 +420,12 @@ def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_pro
 
 
 def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray,
-                   accept: float = 0.5) -> np.ndarray:
+                   accept: float = 0.5, ends: bool = False) -> np.ndarray:
     """The type labelling with the :func:`crown_candidates` that the crown network reads as a
-    crown (P(crown) ≥ ``accept``) made teeth of its most likely type; the others stay gingiva."""
+    crown (P(crown) ≥ ``accept``) made teeth of its most likely type; the others stay gingiva.
+    Only candidates between two teeth along the arch are read unless ``ends``: beyond the last
+    teeth the candidates were mostly the retromolar pads of plaster casts, which the crown network
+    reads as third molars at 0.96-0.99 (docs/RESULTS.md, "Missed crowns")."""
     cand = crown_candidates(mesh, types, p_tooth)
     if not cand.any():
         return types
@@ -432,6 +435,11 @@ def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_toot
     ids, cent = arch_order(mesh, lab)
     tangents = chain_tangents(cent[:, :2])
     new = ids > k
+    if not ends:
+        teeth = np.flatnonzero(~new)
+        new &= (np.arange(len(ids)) > teeth.min(initial=len(ids))) & (np.arange(len(ids)) < teeth.max(initial=-1))
+        if not new.any():
+            return types
     p = model.predict_proba(mesh, lab, ids[new], cent[new], tangents[new])
     p_crown = 1.0 - p[:, 0]
     by_type = np.stack([p[:, CROWN_FDI % 10 == t].sum(1) for t in range(1, 9)], axis=1)
