@@ -150,8 +150,16 @@ def test_missed_crown_recovered():
         assert np.array_equal(recover_crowns(_SaysMolar(unsure), a.mesh, types, p_tooth), types)
 
 
-def test_missed_crown_beyond_the_last_tooth_only_with_ends():
-    """A candidate behind the last molar (a third molar, or a cast's retromolar pad) is read only with ``ends``."""
+def test_missed_crown_behind_the_molars_only_with_end_depth():
+    """A candidate behind the last tooth is read when that side stops at its premolars (missed
+    molars), not behind a second molar (a third molar, or a cast's retromolar pad) unless
+    ``end_depth_mm`` allows it."""
     a, types, lost, p_tooth = _lost(28)
     assert np.array_equal(recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth), types)
-    assert np.all(recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth, ends=True)[lost] == 8)
+    assert np.all(recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth, end_depth_mm=np.inf)[lost] == 8)
+    molars = (a.labels > 20) & (a.labels % 10 >= 6)  # the left molars missed: that side ends at 25
+    types, p_tooth = types.copy(), p_tooth.copy()
+    types[molars] = 0
+    p_tooth[molars] = 0.3
+    out = recover_crowns(_SaysMolar(0.9), a.mesh, types, p_tooth)
+    assert (out[molars] > 0).mean() > 0.9 and np.array_equal(out[~molars], types[~molars])

@@ -420,12 +420,14 @@ def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_pro
 
 
 def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray,
-                   accept: float = 0.5, ends: bool = False) -> np.ndarray:
+                   accept: float = 0.5, end_depth_mm: float = 30.0) -> np.ndarray:
     """The type labelling with the :func:`crown_candidates` that the crown network reads as a
     crown (P(crown) ≥ ``accept``) made teeth of its most likely type; the others stay gingiva.
-    Only candidates between two teeth along the arch are read unless ``ends``: beyond the last
-    teeth the candidates were mostly the retromolar pads of plaster casts, which the crown network
-    reads as third molars at 0.96-0.99 (docs/RESULTS.md, "Missed crowns")."""
+    A candidate beyond the last tooth of either end of the arch is read only when that tooth lies
+    less than ``end_depth_mm`` behind the most anterior tooth (canonical y; inf: every candidate):
+    behind a side's molars the candidates were mostly the retromolar pads of plaster casts, which
+    the crown network reads as third molars at 0.96-0.99, while behind a side that stops at its
+    premolars they are molars the label optimisation missed (docs/RESULTS.md, "Missed crowns")."""
     cand = crown_candidates(mesh, types, p_tooth)
     if not cand.any():
         return types
@@ -435,9 +437,12 @@ def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_toot
     ids, cent = arch_order(mesh, lab)
     tangents = chain_tangents(cent[:, :2])
     new = ids > k
-    if not ends:
-        teeth = np.flatnonzero(~new)
-        new &= (np.arange(len(ids)) > teeth.min(initial=len(ids))) & (np.arange(len(ids)) < teeth.max(initial=-1))
+    teeth = np.flatnonzero(~new)
+    if len(teeth):
+        pos, front = np.arange(len(ids)), cent[teeth, 1].max()
+        for end, beyond in ((teeth[0], pos < teeth[0]), (teeth[-1], pos > teeth[-1])):
+            if front - cent[end, 1] >= end_depth_mm:
+                new &= ~beyond
         if not new.any():
             return types
     p = model.predict_proba(mesh, lab, ids[new], cent[new], tangents[new])
