@@ -147,7 +147,8 @@ def group_folds(groups: np.ndarray, k: int) -> np.ndarray:
 
 
 class ReviewModel:
-    """P(some tooth of the scan misnumbered) from :func:`scan_signals`, and the review flag.
+    """P(some tooth of the scan not identified: misnumbered, missed or merged) from
+    :func:`scan_signals`, and the review flag.
 
     Parameters
     ----------
