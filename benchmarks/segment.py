@@ -9,7 +9,7 @@ identification rate and mean DCD, and the ground-truth teeth not identified by k
 arch, per stage.
 
 Run: ``nice .venv/bin/python benchmarks/segment.py [--splits val test] [--speed-only] [--model DIR]
-[--feature-spacing MM ...]``
+[--feature-spacing MM ...] [--repeats N]``
 Prints Markdown tables for docs/RESULTS.md.
 """
 
@@ -74,7 +74,8 @@ def _table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def speed(root, segmenter: Segmenter) -> str:
+def speed(root, segmenter: Segmenter, repeats: int = 1) -> str:
+    """Per case the median of ``repeats`` warm calls (after one warm-up call), and the last call's stages."""
     cases = []
     if root is not None:
         cases.append(("shared ios3d/001_upper (16k)", SharedDataset(root, source="ios3d")[1].mesh))
@@ -82,11 +83,14 @@ def speed(root, segmenter: Segmenter) -> str:
     segmenter.segment(cases[-1][1] if root is None else cases[0][1])  # warm-up: numba kernels, model load
     lines = []
     for name, mesh in cases:
-        t0 = time.perf_counter()
-        seg = segmenter.segment(mesh)
-        total = time.perf_counter() - t0
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            seg = segmenter.segment(mesh)
+            times.append(time.perf_counter() - t0)
         stages = ", ".join(f"{k} {v:.2f}" for k, v in seg.timings.items())
-        lines.append(f"- {name}, {mesh.n_faces} faces → {seg.n_simplified} simplified: **{total:.1f} s** ({stages})")
+        lines.append(f"- {name}, {mesh.n_faces} faces → {seg.n_simplified} simplified: **{np.median(times):.2f} s**"
+                     f" (median of {repeats}; {stages})")
     return "\n".join(lines)
 
 
@@ -94,6 +98,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--splits", nargs="+", default=["val", "test"])
     ap.add_argument("--speed-only", action="store_true")
+    ap.add_argument("--repeats", type=int, default=1, help="warm calls per speed case (their median)")
     ap.add_argument("--json", default=None, help="also write the per-scan rows here")
     ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
     ap.add_argument("--feature-spacing", type=float, nargs="+", default=list(FEATURE_SPACING_MM), metavar="MM",
@@ -103,7 +108,7 @@ def main() -> None:
     root = find_shared_data()
     spacing = None if args.feature_spacing == [0] else args.feature_spacing
     segmenter = Segmenter(model=args.model, feature_spacing=spacing)
-    print(speed(root, segmenter))
+    print(speed(root, segmenter, args.repeats))
     if args.speed_only or root is None:
         return
     res = accuracy(root, args.splits, segmenter)

@@ -52,8 +52,8 @@ def test_mirror_mismatches_find_a_shifted_side():
     shifted = np.r_[right[:3], right[4:], 17]  # 14 skipped: the right side one position on from the canine
     assert mirror_mismatches(xy, np.r_[shifted, left]) == 3
     assert mirror_mismatches(xy[:6], right) == 0  # one side only: nothing to compare
-    far = xy + np.array([20.0, 0, 0])  # far off the midline: fewer matched
-    assert mirror_mismatches(far, np.r_[shifted, left]) <= 3
+    far = xy + np.array([20.0, 0, 0])  # the arch 20 mm off x = 0: no mirror image meets a tooth
+    assert mirror_mismatches(far, np.r_[shifted, left]) == 0
 
 
 def _toy(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -84,13 +84,13 @@ def scan_signals(num: Numbering) -> np.ndarray:
     tp = d.type_prob
     chosen_t = tp[np.arange(k), tooth_type(num.tooth_fdi) - 1]
     out["type_doubt"] = float(np.max(np.log(tp.max(1) + _EPS) - np.log(chosen_t + _EPS)))
-    out["mirror_mismatch"] = float(mirror_mismatches(d.centroid, num.tooth_fdi))
     out["type_disagreements"] = float(np.sum(chosen_t < tp.max(1)))
     out["size_doubt"] = float(num.size_doubt)
     out["fragments"] = float(np.sum(d.weight < 0.5))
     pos = np.sort(fdi_position(num.jaw, num.tooth_fdi))
     out["repeats"] = float(np.sum(np.diff(pos) == 0))
     out["gaps"] = float(np.sum(np.clip(np.diff(pos) - 1, 0, None)))
+    out["mirror_mismatch"] = float(mirror_mismatches(d.centroid, num.tooth_fdi))
     return np.array([out[s] for s in SIGNALS])
 
 
@@ -201,7 +201,7 @@ class ReviewModel:
         return 1.0 / (1.0 + np.exp(-s))
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
-        """(N,) probability that a scan holds a numbering error."""
+        """(N,) probability that some tooth of a scan is not identified."""
         if self.fit_ is None:
             raise RuntimeError("ReviewModel is not fitted")
         return self._proba(self.fit_, np.atleast_2d(np.asarray(x, dtype=np.float64))[:, self._cols])
