@@ -9,7 +9,10 @@ import pytest
 from toothseg.measure import measure
 from toothseg.orient import Frame
 from toothseg.synth import make_arch
-from toothseg.synth.atypical import close_spaces, remove_crown
+from toothseg.io import read_scan
+from toothseg.mesh import Mesh
+from toothseg.orient import canonical_frame
+from toothseg.synth.atypical import close_spaces, harmonic, remove_crown
 
 IDENTITY = Frame(np.eye(4), "intraoral")
 
@@ -17,6 +20,24 @@ IDENTITY = Frame(np.eye(4), "intraoral")
 @pytest.fixture(scope="module")
 def arch():
     return make_arch("upper", n_faces=12000, seed=2)
+
+
+def _new_folds(before: Mesh, after: Mesh) -> int:
+    """Pairs of adjacent faces folded onto each other (normals over 120° apart) that were not before."""
+    fa = after.face_adjacency
+    n0, n1 = before.face_normals, after.face_normals
+    return int(np.sum((np.einsum("ij,ij->i", n1[fa[:, 0]], n1[fa[:, 1]]) < -0.5)
+                      & (np.einsum("ij,ij->i", n0[fa[:, 0]], n0[fa[:, 1]]) >= -0.5)))
+
+
+def test_harmonic_keeps_the_fixed_and_averages_the_rest() -> None:
+    v = np.array([[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0], [5, 5, 5]], dtype=float)
+    f = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+    mesh = Mesh(v, f)
+    fixed = np.array([True, True, True, True, False])
+    out = harmonic(mesh, np.ones(4, dtype=bool), fixed, v)
+    np.testing.assert_array_equal(out[:4], v[:4])
+    np.testing.assert_allclose(out[4], [1.0, 1.0, 0.0], atol=1e-6)  # the mean of its four neighbours
 
 
 def test_a_missing_tooth_is_gingiva_at_its_margin_height(arch) -> None:
@@ -27,6 +48,7 @@ def test_a_missing_tooth_is_gingiva_at_its_margin_height(arch) -> None:
     assert mesh.vertices[gone, 2].max() < arch.mesh.vertices[gone, 2].max() - 3.0  # the crown is down
     kept = np.setdiff1d(np.arange(mesh.n_vertices), gone)
     np.testing.assert_array_equal(mesh.vertices[kept], arch.mesh.vertices[kept])
+    assert _new_folds(arch.mesh, mesh) == 0 and (mesh.face_areas > 0).all()
 
 
 def test_an_extraction_case_closes_its_spaces(arch) -> None:
@@ -53,3 +75,14 @@ def test_closing_needs_a_posterior_tooth_on_each_side(arch) -> None:
         close_spaces(arch.mesh, arch.labels, (12, 22))
     with pytest.raises(ValueError):
         close_spaces(arch.mesh, arch.labels, (14, 15))
+
+
+def test_real_scans_keep_their_surface_unfolded(shared_data) -> None:
+    """On a real scan a missing tooth's membrane has no fold, and closing two spaces folds under
+    1 % of the faces (the squeezed seams; the lowering to margin height of before folded 29 faces
+    at the 16 and 316 closing the 4s)."""
+    scan = read_scan(shared_data / "ios3d/001_upper.ply")
+    mesh = canonical_frame(scan.mesh).apply(scan.mesh)
+    for t in (16, 12, 13):
+        assert _new_folds(mesh, remove_crown(mesh, scan.face_labels, t)[0]) == 0, t
+    assert _new_folds(mesh, close_spaces(mesh, scan.face_labels, (14, 24))[0]) < 0.01 * mesh.n_faces

@@ -8,7 +8,7 @@ import pytest
 
 from toothseg.crowns import (
     CROWN_FDI, MIRROR_CLASS, N_CLASSES, CrownAugment, CrownClassifier, chain_tangents, crown_candidates, crown_class,
-    crown_pools, local_frames, load_crown_model, plain_cloud, recover_crowns,
+    crown_pools, local_frames, load_crown_model, plain_cloud, recover_crowns, split_merged,
 )
 from toothseg.fdi import mirror
 from toothseg.numbering import ArchModel, describe_teeth
@@ -148,6 +148,47 @@ def test_missed_crown_recovered():
     assert np.all(sure[lost] == 8) and np.array_equal(sure[~lost], types[~lost])
     for unsure in (0.3, 0.05):
         assert np.array_equal(recover_crowns(_SaysMolar(unsure), a.mesh, types, p_tooth), types)
+
+
+def test_reads_two_asks_the_network_of_both_parts():
+    """The sticky split's judge: both parts of a cut read as crowns (P ≥ ACCEPT), else not."""
+    a = make_arch("upper", n_faces=6000, seed=4)
+    inst = np.where(a.labels > 0, a.labels, 0)
+    for p, verdict in ((0.9, True), (0.3, False)):
+        assert CrownClassifier.reads_two(_SaysMolar(p), a.mesh, inst, (16, 17)) is verdict
+
+
+class _BySize:
+    """A crown 'network' sure (P = ``small``) of instances under 225 mm², else P = ``large``."""
+
+    def __init__(self, small: float, large: float) -> None:
+        self.small, self.large = small, large
+
+    def predict_proba(self, mesh, inst, ids, centroids, tangents=None):
+        area = np.bincount(np.asarray(inst), weights=mesh.face_areas)[ids]
+        out = np.zeros((len(ids), N_CLASSES))
+        out[:, 1] = np.where(area < 225.0, self.small, self.large)
+        out[:, 0] = 1.0 - out[:, 1]
+        return out
+
+
+def test_joined_premolars_are_cut_where_the_crowns_read_two():
+    """Two premolars joined (one instance, within a molar's breadth, so the sticky split's test
+    passes it): cut in two when the crowns read the parts as two teeth more likely than the whole
+    as one, left whole otherwise. (The synthetic premolars are narrower than real ones: the gate
+    at 1.3 × the first premolar's mean breadth instead of 1.4.)"""
+    a = make_arch("lower", n_faces=16000, seed=8, contact=1.0)
+    inst = np.where(a.labels > 0, a.labels, 0)
+    inst[inst == 45] = 44
+    joined = np.isin(a.labels, (44, 45))
+    assert max(a.mesh.face_areas[a.labels == t].sum() for t in (44, 45)) < 225.0 < a.mesh.face_areas[joined].sum()
+    two = split_merged(_BySize(0.9, 0.4), a.mesh, inst, "lower", tau1=1.3)
+    for t in (44, 45):
+        mine = two == np.bincount(two[a.labels == t]).argmax()
+        assert (mine & (a.labels == t)).sum() / (mine | (a.labels == t)).sum() > 0.8, t
+    assert np.array_equal(two[~joined], inst[~joined])
+    one = split_merged(_BySize(0.3, 0.8), a.mesh, inst, "lower", tau1=1.3)  # the whole read surer than its parts
+    assert np.array_equal(one, inst)
 
 
 def test_missed_crown_behind_the_molars_only_with_end_depth():

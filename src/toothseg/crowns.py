@@ -30,16 +30,19 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import reading
-from .fdi import all_labels, mirror
+from .fdi import Jaw, all_labels, mirror
 from .io.atomic import write_text_atomic
 from .mesh import Mesh
-from .teeth import arch_order, chain_tangents, tooth_instances
+from .teeth import (DEFAULT_BREADTH, MIN_PART, TAU1, arch_order, breadth_axis, chain_tangents, cut_in_two,
+                    tooth_instances)
 
 __all__ = [
-    "CROWN_FDI", "CROWN_FILE", "N_CLASSES", "crown_class", "chain_tangents", "local_frames", "crown_cloud",
-    "crown_candidates", "recover_crowns", "CrownPool", "crown_pools", "plain_cloud", "dataset_pools", "CrownAugment", "CrownClassifier", "fit_crown_model", "load_crown_model",
+    "ACCEPT", "CROWN_FDI", "CROWN_FILE", "N_CLASSES", "crown_class", "chain_tangents", "local_frames", "crown_cloud",
+    "crown_candidates", "recover_crowns", "split_merged", "CrownPool", "crown_pools", "plain_cloud", "dataset_pools", "CrownAugment", "CrownClassifier", "fit_crown_model", "load_crown_model",
 ]
 
+#: P(crown) at which the network's reading makes a region a crown
+ACCEPT = 0.5
 #: class index → FDI number (index 0: not a crown)
 CROWN_FDI = np.array(all_labels(), dtype=np.int64)
 N_CLASSES = len(CROWN_FDI)
@@ -312,6 +315,14 @@ class CrownClassifier:
             clouds.append(crown_cloud(tri[f], nrm[f], area[f], c, r, self.n_points, rng))
         return self.predict_clouds(np.stack(clouds)) if clouds else np.zeros((0, N_CLASSES))
 
+    def reads_two(self, mesh: Mesh, inst: np.ndarray, parts: tuple[int, int]) -> bool:
+        """Does the network read both ``parts`` (two instance ids of ``inst`` (F,), a sticky split's
+        cut) as crowns, each with P(crown) ≥ :data:`ACCEPT`? (:func:`toothseg.teeth.split_sticky`'s judge)"""
+        ids, cent = arch_order(mesh, inst)
+        at = np.flatnonzero(np.isin(ids, parts))
+        p = self.predict_proba(mesh, inst, ids[at], cent[at], chain_tangents(cent[:, :2])[at])
+        return bool(np.all(1.0 - p[:, 0] >= ACCEPT))
+
     # ------------------------------------------------------------------ storage
     def params(self) -> dict:
         return {"arch": self.arch, "n_points": self.n_points, "epochs": self.epochs, "batch_size": self.batch_size,
@@ -420,7 +431,7 @@ def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_pro
 
 
 def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray,
-                   accept: float = 0.5, end_depth_mm: float = 30.0) -> np.ndarray:
+                   accept: float = ACCEPT, end_depth_mm: float = 30.0) -> np.ndarray:
     """The type labelling with the :func:`crown_candidates` that the crown network reads as a
     crown (P(crown) ≥ ``accept``) made teeth of its most likely type; the others stay gingiva.
     A candidate beyond the last tooth of either end of the arch is read only when that tooth lies
@@ -452,4 +463,33 @@ def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_toot
     for i, pc, bt in zip(ids[new], p_crown, by_type):
         if pc >= accept:
             out[lab == i] = int(bt.argmax()) + 1
+    return out
+
+
+def split_merged(model: CrownClassifier, mesh: Mesh, inst: np.ndarray, jaw: Jaw, tau1: float = TAU1) -> np.ndarray:
+    """(F,) instance ids with every instance broader than ``tau1`` × the mean breadth of ``jaw``'s first
+    premolar cut in two (Eq. 13-15, :func:`toothseg.teeth.cut_in_two`) where the crown network reads the
+    two parts as two crowns more likely than the whole as one (the product of the parts' best class
+    probabilities over the whole's). Two premolars joined and typed as a molar lie within a molar's
+    breadth, so :func:`toothseg.teeth.split_sticky`'s test passes them (docs/RESULTS.md, "Merged crowns")."""
+    out = np.asarray(inst, dtype=np.int64).copy()
+    ids, cent = arch_order(mesh, out)
+    wide = np.array([breadth_axis(mesh, np.flatnonzero(out == i))[2] > tau1 * DEFAULT_BREADTH[jaw][4] for i in ids],
+                    dtype=bool)
+    if not wide.any():
+        return out
+    tangents = chain_tangents(cent[:, :2])
+    whole = model.predict_proba(mesh, out, ids[wide], cent[wide], tangents[wide])[:, 1:].max(1)
+    for i, p_whole in zip(ids[wide], whole):
+        faces = np.flatnonzero(out == i)
+        part, share = cut_in_two(mesh, out == i)
+        if share < MIN_PART:
+            continue
+        lab = out.copy()
+        lab[faces[part == 1]] = new = int(out.max()) + 1
+        ids2, cent2 = arch_order(mesh, lab)
+        at = np.flatnonzero(np.isin(ids2, (i, new)))
+        p = model.predict_proba(mesh, lab, ids2[at], cent2[at], chain_tangents(cent2[:, :2])[at])[:, 1:].max(1)
+        if np.log(p).sum() > np.log(p_whole):
+            out = lab
     return out
