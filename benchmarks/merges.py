@@ -12,7 +12,7 @@ touch, the two are given one type and numbered again:
 
 Scored: the pairs whose two teeth are both identified (the label of most of each tooth's area its number)
 and the pairs after which the whole scan is still right, with the sticky split alone (section 4.4) and
-with the crown network judging the cuts (:func:`toothseg.crowns.split_merged`, ``reads_two``).
+with the crown network judging the cuts of joined crowns (:func:`toothseg.crowns.split_merged`).
 
 Run: ``TOOTHSEG_DATA=../shared/data nice .venv/bin/python benchmarks/merges.py [--limit N]``
 """

@@ -150,14 +150,6 @@ def test_missed_crown_recovered():
         assert np.array_equal(recover_crowns(_SaysMolar(unsure), a.mesh, types, p_tooth), types)
 
 
-def test_reads_two_asks_the_network_of_both_parts():
-    """The sticky split's judge: both parts of a cut read as crowns (P ≥ ACCEPT), else not."""
-    a = make_arch("upper", n_faces=6000, seed=4)
-    inst = np.where(a.labels > 0, a.labels, 0)
-    for p, verdict in ((0.9, True), (0.3, False)):
-        assert CrownClassifier.reads_two(_SaysMolar(p), a.mesh, inst, (16, 17)) is verdict
-
-
 class _BySize:
     """A crown 'network' sure (P = ``small``) of instances under 225 mm², else P = ``large``."""
 

@@ -43,20 +43,6 @@ def test_signals_of_a_sure_and_an_unsure_numbering(arch_model):
     assert unsure["weakest_tooth"] < s["weakest_tooth"] - 2 and unsure["numbering"] < s["numbering"]
 
 
-def test_led_counts_the_teeth_a_stronger_cue_would_renumber(arch_model):
-    """A second premolar behind a missing first premolar whose face types all say first premolar: the
-    gap's geometry keeps it a 15, the types at 5 × their weight make it a 14, and only it moves."""
-    a = make_arch("upper", n_faces=6000, seed=7, missing=(14,))
-    p = _type_probs(a.mesh, a.labels, 1)
-    truthful = arch_model.number(a.mesh, a.labels, p, jaw="upper")
-    p[a.labels == 15] = np.eye(8)[3]
-    misled = arch_model.number(a.mesh, a.labels, p, jaw="upper")
-    assert 15 in misled.tooth_fdi.tolist() and 14 not in misled.tooth_fdi.tolist()
-    assert truthful.led == {"type_weight": 0, "crown_weight": 0}
-    assert misled.led == {"type_weight": 1, "crown_weight": 0}  # no crown network: nothing to lead
-    assert dict(zip(SIGNALS, scan_signals(misled)))["type_led"] == 1
-
-
 def test_mirror_mismatches_find_a_shifted_side():
     """Upper jaw (the patient's left at +x): 11-16 on the right, 21-26 mirrored on the left."""
     x = np.array([4.0, 12.0, 18.0, 23.0, 28.0, 35.0])

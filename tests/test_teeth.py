@@ -51,32 +51,6 @@ def test_sticky_teeth_are_split(jaw, pair):
         assert _best_iou(out, g, fdi) > 0.99
 
 
-def test_a_lopsided_cut_stands_where_the_judge_reads_two_teeth():
-    """A 16 worn to a 3 mm strip (16 % of the merged area) joined to the 17: the sticky split's cut is
-    undone (its smaller part under a fifth) unless the judge says both parts are teeth."""
-    a = make_arch("upper", n_faces=16000, seed=8, contact=1.0)
-    m, g = a.mesh, a.labels.copy()
-    centre, axis, _ = breadth_axis(m, np.flatnonzero(np.isin(g, (16, 17))))
-    across = np.abs((m.face_centroids[:, :2] - centre[:2]) @ np.array([-axis[1], axis[0]]))
-    g[(g == 16) & (across > 1.5)] = 0
-    types = tooth_type(g).copy()
-    types[g == 16] = 7
-    inst = tooth_instances(m, types)
-    merged = inst[g == 17][0]
-    assert np.all(inst[g == 16] == merged), "the two teeth must touch for this test"
-    inst_types = np.zeros(inst.max() + 1, dtype=np.int64)
-    inst_types[1:] = [np.bincount(types[inst == i]).argmax() for i in range(1, inst.max() + 1)]
-    asked = []
-
-    def judge(verdict):
-        return lambda mesh, labels, parts: asked.append(parts) or verdict
-
-    assert _best_iou(split_sticky(m, inst, inst_types, "upper"), g, 16) < 0.5  # no judge: one tooth
-    assert _best_iou(split_sticky(m, inst, inst_types, "upper", judge=judge(False)), g, 16) < 0.5
-    out = split_sticky(m, inst, inst_types, "upper", judge=judge(True))
-    assert _best_iou(out, g, 16) > 0.7 and _best_iou(out, g, 17) > 0.9 and len(asked) == 2
-
-
 def test_breadth_statistics_near_defaults():
     scans = [(a.mesh, a.labels) for a in (make_arch(j, n_faces=8000, seed=s) for j in ("upper", "lower") for s in (0, 1))]
     stats = breadth_statistics(scans)

@@ -37,12 +37,10 @@ from .teeth import (DEFAULT_BREADTH, MIN_PART, TAU1, arch_order, breadth_axis, c
                     tooth_instances)
 
 __all__ = [
-    "ACCEPT", "CROWN_FDI", "CROWN_FILE", "N_CLASSES", "crown_class", "chain_tangents", "local_frames", "crown_cloud",
+    "CROWN_FDI", "CROWN_FILE", "N_CLASSES", "crown_class", "chain_tangents", "local_frames", "crown_cloud",
     "crown_candidates", "recover_crowns", "split_merged", "CrownPool", "crown_pools", "plain_cloud", "dataset_pools", "CrownAugment", "CrownClassifier", "fit_crown_model", "load_crown_model",
 ]
 
-#: P(crown) at which the network's reading makes a region a crown
-ACCEPT = 0.5
 #: class index → FDI number (index 0: not a crown)
 CROWN_FDI = np.array(all_labels(), dtype=np.int64)
 N_CLASSES = len(CROWN_FDI)
@@ -315,14 +313,6 @@ class CrownClassifier:
             clouds.append(crown_cloud(tri[f], nrm[f], area[f], c, r, self.n_points, rng))
         return self.predict_clouds(np.stack(clouds)) if clouds else np.zeros((0, N_CLASSES))
 
-    def reads_two(self, mesh: Mesh, inst: np.ndarray, parts: tuple[int, int]) -> bool:
-        """Does the network read both ``parts`` (two instance ids of ``inst`` (F,), a sticky split's
-        cut) as crowns, each with P(crown) ≥ :data:`ACCEPT`? (:func:`toothseg.teeth.split_sticky`'s judge)"""
-        ids, cent = arch_order(mesh, inst)
-        at = np.flatnonzero(np.isin(ids, parts))
-        p = self.predict_proba(mesh, inst, ids[at], cent[at], chain_tangents(cent[:, :2])[at])
-        return bool(np.all(1.0 - p[:, 0] >= ACCEPT))
-
     # ------------------------------------------------------------------ storage
     def params(self) -> dict:
         return {"arch": self.arch, "n_points": self.n_points, "epochs": self.epochs, "batch_size": self.batch_size,
@@ -431,7 +421,7 @@ def crown_candidates(mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray, min_pro
 
 
 def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_tooth: np.ndarray,
-                   accept: float = ACCEPT, end_depth_mm: float = 30.0) -> np.ndarray:
+                   accept: float = 0.5, end_depth_mm: float = 30.0) -> np.ndarray:
     """The type labelling with the :func:`crown_candidates` that the crown network reads as a
     crown (P(crown) ≥ ``accept``) made teeth of its most likely type; the others stay gingiva.
     A candidate beyond the last tooth of either end of the arch is read only when that tooth lies

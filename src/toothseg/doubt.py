@@ -7,8 +7,7 @@ hold an error. A scan's doubt is read instead from several signals of the number
 network (:mod:`toothseg.crowns`), the pooled face types and the teeth's widths disagree with the
 numbers chosen;
 teeth the crown network finds unlike a crown; fragments, repeated positions and gaps in the
-chain; teeth whose mirror image across the midline meets a tooth numbered as another type; teeth
-that the chain numbers otherwise when one cue's weight is raised.
+chain; teeth whose mirror image across the midline meets a tooth numbered as another type.
 :class:`ReviewModel` is a logistic regression over some of them, fitted on cases held out from
 every network's training (``benchmarks/review.py``: the val and test scans, their atypical
 variants and crops, each run end to end; the signals and the threshold chosen with each source
@@ -41,7 +40,7 @@ REVIEW_FILE = "review.json"
 #: names of :func:`scan_signals`' entries, in order
 SIGNALS = ("numbering", "weakest_tooth", "jaw", "crown_doubt", "crown_disagreements", "type_doubt",
            "type_disagreements", "size_doubt", "not_a_crown", "fragments", "repeats", "gaps", "n_teeth",
-           "mirror_mismatch", "type_led", "crown_led")
+           "mirror_mismatch")
 
 #: a tooth's mirror image (x negated) is matched to a tooth of the other side within this distance (mm)
 MIRROR_MM = 4.0
@@ -64,8 +63,7 @@ def scan_signals(num: Numbering) -> np.ndarray:
     instances under half the median area, repeated positions (one tooth in two pieces), positions
     skipped inside the chain; the count of teeth; and the teeth whose mirror image across the
     midline (canonical x = 0) lies within :data:`MIRROR_MM` of a tooth of the other side numbered as
-    another type (a shifted side, read from the geometry and the numbers alone); the teeth renumbered
-    when the face types or the crown network lead (:attr:`toothseg.numbering.Numbering.led`)."""
+    another type (a shifted side, read from the geometry and the numbers alone)."""
     d = num.evidence
     k = len(num.tooth_fdi)
     out = dict.fromkeys(SIGNALS, 0.0)
@@ -93,8 +91,6 @@ def scan_signals(num: Numbering) -> np.ndarray:
     out["repeats"] = float(np.sum(np.diff(pos) == 0))
     out["gaps"] = float(np.sum(np.clip(np.diff(pos) - 1, 0, None)))
     out["mirror_mismatch"] = float(mirror_mismatches(d.centroid, num.tooth_fdi))
-    out["type_led"] = float(num.led.get("type_weight", 0))
-    out["crown_led"] = float(num.led.get("crown_weight", 0))
     return np.array([out[s] for s in SIGNALS])
 
 

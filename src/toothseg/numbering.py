@@ -29,7 +29,6 @@ positions) is the scan's confidence; whether a person should review the scan is
 from __future__ import annotations
 
 import json
-from copy import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -72,10 +71,6 @@ _REPEAT_MM = 3.0
 _PARTIAL_MAX_TEETH = 10
 _PARTIAL_PRIOR = 0.2
 _PARTIAL_TURNS = 12
-#: the factor on one cue's weight of :attr:`Numbering.led`'s second decodings
-LED_FACTOR = 5.0
-#: the cues :attr:`Numbering.led` counts
-LED_CUES = ("type_weight", "crown_weight")
 #: the least prior probability (per tooth type 1..8, index 0 unused) that a tooth is missing, where a
 #: train split of mostly complete arches says less: premolars are the teeth orthodontists extract
 #: (about 28 % of the patients of a university clinic in 1993, nearly always premolars: Proffit,
@@ -222,9 +217,7 @@ class Numbering:
     instances (arch order) and ``evidence`` what the model saw of them
     (:class:`TeethDescriptors`, for :func:`toothseg.doubt.scan_signals`); ``size_doubt`` the largest
     log-ratio, over the instances, of the size density at the best position for its size to that at
-    the position chosen (a tooth whose widths fit another number better); ``led`` (cue → count) the
-    instances whose position changes when the chain is decoded again with that cue's weight
-    (``type_weight``, ``crown_weight``) times :data:`LED_FACTOR` (a coherent numbering that cue favours)."""
+    the position chosen (a tooth whose widths fit another number better)."""
 
     labels: np.ndarray
     jaw: Jaw
@@ -235,7 +228,6 @@ class Numbering:
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     evidence: TeethDescriptors | None = None
     size_doubt: float = 0.0
-    led: dict[str, int] = field(default_factory=dict)
 
     def per_fdi(self) -> dict[int, float]:
         """FDI number → confidence (the lowest, if two instances share the number)."""
@@ -545,13 +537,8 @@ class ArchModel:
         lut[d.ids] = fdi
         ls = self.size_logpdf(d, self.stats_[best])
         size_doubt = float(np.max(ls.max(1) - ls[np.arange(len(d)), path]))
-        led = {}
-        for cue in LED_CUES:
-            other = copy(self)
-            setattr(other, cue, getattr(self, cue) * LED_FACTOR)
-            led[cue] = int(np.sum(other._score(d, best)[0] != path))
         return Numbering(lut[np.asarray(inst, dtype=np.int64)], best, p_jaw, fdi,
-                         np.clip(post[np.arange(len(d)), path] * p_jaw, 0.0, 1.0), conf, d.ids, d, size_doubt, led)
+                         np.clip(post[np.arange(len(d)), path] * p_jaw, 0.0, 1.0), conf, d.ids, d, size_doubt)
 
     # ------------------------------------------------------------------ storage
     def params(self) -> dict:
@@ -619,16 +606,13 @@ def number_teeth(model: ArchModel, mesh: Mesh, type_labels: np.ndarray, type_pro
     jaw's split reads its own jaw (two lower incisors split as upper ones make one upper incisor):
     it is split and numbered both ways, and of the numberings that keep the jaw they were split
     for (else of both) the more probable one (:attr:`Numbering.confidence`) is kept. ``crowns``:
-    the crown network (:meth:`ArchModel.number`), also the judge of the sticky split's lopsided cuts
-    (:meth:`~toothseg.crowns.CrownClassifier.reads_two`) and of the cuts of joined crowns that pass the
+    the crown network (:meth:`ArchModel.number`), also the judge of cuts of joined crowns that pass the
     sticky split's test (:func:`~toothseg.crowns.split_merged`), unless ``split_by_crowns`` is False
     (the sticky split alone, the paper's)."""
     def numbered(split: Jaw) -> Numbering:
-        if crowns is None or not split_by_crowns:
-            inst = segment_instances(mesh, type_labels, type_probs, split)
-        else:
-            inst = split_merged(crowns, mesh, segment_instances(mesh, type_labels, type_probs, split,
-                                                                judge=crowns.reads_two), split)
+        inst = segment_instances(mesh, type_labels, type_probs, split)
+        if crowns is not None and split_by_crowns:
+            inst = split_merged(crowns, mesh, inst, split)
         return model.number(mesh, inst, type_probs, jaw_prior, jaw, crowns)
 
     guess = jaw or ("upper" if (0.5 if jaw_prior is None else jaw_prior) >= 0.5 else "lower")

@@ -16,7 +16,7 @@ full-resolution stage.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 
 import numpy as np
 import scipy.sparse as sp
@@ -53,12 +53,8 @@ DEFAULT_BREADTH: dict[str, np.ndarray] = {
 }
 TAU1 = 1.4  # section 4.4: split a tooth longer than 1.4 × the mean breadth of its type
 STICKY_LAMBDA = 50.0  # appendix, Eq. 13
-#: a cut whose smaller part has less than this share of the area is rejected...
+#: a cut whose smaller part has less than this share of the area is rejected
 MIN_PART = 0.2
-#: ...unless a judge (the crown network) reads both parts as teeth, down to this share
-_MIN_JUDGED = 0.05
-#: a judge of a cut: (mesh, (F,) instance ids, the two parts' ids) → are both parts teeth?
-Judge = Callable[[Mesh, np.ndarray, tuple[int, int]], bool]
 _END = 0.1  # share of the breadth axis at each end held to its own tooth in a sticky split
 
 
@@ -211,16 +207,13 @@ def split_sticky(
     tau1: float = TAU1,
     lam: float = STICKY_LAMBDA,
     max_depth: int = 3,
-    judge: Judge | None = None,
 ) -> np.ndarray:
     """Split sticky teeth (section 4.4, appendix Eq. 13-15); returns new instance ids.
 
     ``inst`` (F,) instance ids (0 = gingiva), ``types`` (K+1,) the tooth type of each instance.
     An instance whose longest breadth exceeds ``tau1 ×`` the mean breadth of its type is cut in
-    two and both parts are checked again, at most ``max_depth`` times. A cut whose smaller part
-    holds under a fifth of the area is undone, unless ``judge`` (e.g.
-    :meth:`toothseg.crowns.CrownClassifier.reads_two`) says both parts are teeth (a small tooth
-    joined to a large one). The result is renumbered as connected regions.
+    two (unless its smaller part holds under :data:`MIN_PART` of the area) and both parts are checked
+    again, at most ``max_depth`` times. The result is renumbered as connected regions.
     """
     mean = (DEFAULT_BREADTH if breadth is None else breadth)[jaw]
     out = np.asarray(inst, dtype=np.int64).copy()
@@ -234,13 +227,10 @@ def split_sticky(
         if breadth_axis(mesh, faces)[2] <= tau1 * mean[t]:
             continue
         part, share = cut_in_two(mesh, mask, lam)
-        if share < (_MIN_JUDGED if judge is not None else MIN_PART):
+        if share < MIN_PART:
             continue
         new = int(out.max()) + 1
         out[faces[part == 1]] = new
-        if share < MIN_PART and not judge(mesh, out, (i, new)):
-            out[faces] = i
-            continue
         todo += [(i, t, depth + 1), (new, t, depth + 1)]
     return _components(mesh, out)
 
@@ -252,15 +242,14 @@ def segment_instances(
     jaw: Jaw,
     breadth: dict[str, np.ndarray] | None = None,
     min_area: float = 5.0,
-    judge: Judge | None = None,
 ) -> np.ndarray:
     """(F,) tooth instance ids (0 = gingiva) from a type labelling (0 gingiva, 1..8) and (F, 8)
     type probabilities: :func:`tooth_instances`, then :func:`split_sticky` (the breadths of
-    ``jaw``; its ``judge``), slivers merged. ``mesh`` is in the canonical frame."""
+    ``jaw``), slivers merged. ``mesh`` is in the canonical frame."""
     probs = np.asarray(type_probs, dtype=np.float64)
     inst = tooth_instances(mesh, type_labels, min_area)
     _, types = _instance_types(inst, probs, mesh.face_areas)
-    return _merge_small(mesh, split_sticky(mesh, inst, types, jaw, breadth, judge=judge), min_area)
+    return _merge_small(mesh, split_sticky(mesh, inst, types, jaw, breadth), min_area)
 
 
 def fdi_probabilities(
