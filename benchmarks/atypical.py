@@ -8,8 +8,11 @@ the scan's index picks. Each variant is segmented by ``toothseg segment``'s pipe
 exact labels: teeth identified (the remaining ones), and the cases where a first or second molar is called a
 premolar (its label's majority in the prediction a premolar type).
 
+``--folds``: no segmenting; per kind, the pairs of adjacent faces that the variant folds onto each other (normals
+over 120° apart where they were not): a measure of the simulation's realism (a real scan has next to none).
+
 Run: ``TOOTHSEG_DATA=../shared/data nice .venv/bin/python benchmarks/atypical.py [--model DIR] [--limit N]
-[--kinds ...] [--json OUT.json]``
+[--kinds ...] [--json OUT.json] [--folds]``
 """
 
 from __future__ import annotations
@@ -56,6 +59,21 @@ def molar_as_premolar(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> bool:
     return False
 
 
+def new_folds(before: Mesh, after: Mesh) -> int:
+    """Pairs of adjacent faces of ``after`` over 120° apart that were not in ``before`` (the same faces)."""
+    return int(np.sum((after.face_adjacency_angles > 2 * np.pi / 3) & (before.face_adjacency_angles <= 2 * np.pi / 3)))
+
+
+def fold_table(items: list, kinds: list[str]) -> None:
+    """``--folds``: new folds per kind, summed over the scans' variants."""
+    print("| variant | cases | new folds (pairs of faces) |\n|---|---|---|")
+    for kind in kinds:
+        made = [(canon, variant(kind, canon, item.labels, item.jaw, i % 2))
+                for i, item in enumerate(items) for canon in [canonical_frame(item.mesh).apply(item.mesh)]]
+        made = [(c, m) for c, m in made if m is not None]
+        print(f"| {kind} | {len(made)} | {sum(new_folds(c, m[0]) for c, m in made)} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default=None, help="model directory (default: the bundled model)")
@@ -65,7 +83,11 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the per-case rows here")
     ap.add_argument("--feature-spacing", type=float, nargs="+", default=list(FEATURE_SPACING_MM), metavar="MM",
                     help="Segmenter(feature_spacing=MM...) (a lone 0: every face)")
+    ap.add_argument("--folds", action="store_true", help="count the variants' folded faces only (module docstring)")
     a = ap.parse_args()
+    if a.folds:
+        fold_table(list(SharedDataset(find_shared_data(), split=a.splits))[:a.limit], a.kinds)
+        return
     seg = Segmenter(model=a.model, feature_spacing=None if a.feature_spacing == [0] else a.feature_spacing)
     items = list(SharedDataset(find_shared_data(), split=a.splits))[:a.limit]
     rows = []

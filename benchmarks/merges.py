@@ -12,7 +12,9 @@ touch, the two are given one type and numbered again:
 
 Scored: the pairs whose two teeth are both identified (the label of most of each tooth's area its number)
 and the pairs after which the whole scan is still right, with the sticky split alone (section 4.4) and
-with the crown network judging the cuts of joined crowns (:func:`toothseg.crowns.split_merged`).
+with the crown network judging the cuts of joined crowns (:func:`toothseg.crowns.split_merged`). Beside it,
+the crown network's reading of a cut (:func:`toothseg.crowns.cut_log_ratio`, > 0: two crowns likelier than one)
+of every real first and second molar and of every joined premolar pair the sticky split leaves whole.
 
 Run: ``TOOTHSEG_DATA=../shared/data nice .venv/bin/python benchmarks/merges.py [--limit N]``
 """
@@ -25,8 +27,10 @@ import numpy as np
 from rich.progress import track
 
 from toothseg import pipeline
+from toothseg.crowns import cut_log_ratio
 from toothseg.data import SharedDataset, find_shared_data
 from toothseg.simplify import nearest_faces
+from toothseg.teeth import segment_instances
 
 ADJACENT = ((1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 7))
 
@@ -47,7 +51,7 @@ def record(items: list) -> list[dict]:
         for item in track(items, description=f"segmenting {len(items)} scans"):
             res = seg.segment(item.mesh)
             near = nearest_faces(res.frame.apply(item.mesh), seen["mesh"])
-            runs.append(dict(seen, gt=np.asarray(item.labels)[near]))
+            runs.append(dict(seen, gt=np.asarray(item.labels)[near], result_jaw=res.jaw))
     finally:
         pipeline.number_teeth = original
     return runs
@@ -84,6 +88,30 @@ def joined(run: dict) -> list[tuple[str, int, int, np.ndarray]]:
     return out
 
 
+def holder(run: dict, inst: np.ndarray, faces: np.ndarray) -> int:
+    """The instance holding most of ``faces``' area (0 if gingiva, or if it holds under 90 % of them)."""
+    area = run["mesh"].face_areas
+    share = np.bincount(inst[faces], weights=area[faces])
+    i = int(share.argmax())
+    return i if share[i] >= 0.9 * area[faces].sum() else 0
+
+
+def readings(run: dict) -> dict[str, list[float]]:
+    """:func:`cut_log_ratio` of the scan's real first and second molars and of its joined premolar pairs."""
+    out: dict[str, list[float]] = {"first and second molars": [], "premolars as a molar": []}
+    mesh, gt, jaw = run["mesh"], run["gt"], run["result_jaw"]
+    inst = segment_instances(mesh, run["types"], run["p_type"], jaw)
+    for t in np.unique(gt[(gt > 0) & np.isin(gt % 10, (6, 7))]):
+        if i := holder(run, inst, gt == t):
+            out["first and second molars"].append(cut_log_ratio(run["crowns"], mesh, inst, i)[0])
+    for kind, t1, t2, types in joined(run):
+        if kind == "premolars as a molar":
+            both = segment_instances(mesh, types, run["p_type"], jaw)
+            if i := holder(run, both, np.isin(gt, (t1, t2)) & (types > 0)):
+                out[kind].append(cut_log_ratio(run["crowns"], mesh, both, i)[0])
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--splits", nargs="+", default=["val", "test"])
@@ -91,7 +119,10 @@ def main() -> None:
     a = ap.parse_args()
     items = list(SharedDataset(find_shared_data(), split=a.splits))[:a.limit]
     counts: dict[tuple[str, bool], np.ndarray] = {}
+    ratios: dict[str, list[float]] = {}
     for run in record(items):
+        for k, v in readings(run).items():
+            ratios.setdefault(k, []).extend(v)
         args = (run["model"], run["mesh"])
         kw = dict(jaw_prior=run["jaw_prior"], jaw=run["jaw"], crowns=run["crowns"])
         base = pipeline.number_teeth(*args, run["types"], run["p_type"], **kw).labels
@@ -113,6 +144,13 @@ def main() -> None:
         n = alone[0]
         print(f"| {kind} | {n} | {alone[1]} = {100 * alone[1] / n:.1f} % | {crowns[1]} = {100 * crowns[1] / n:.1f} % | "
               f"{alone[2]} = {100 * alone[2] / n:.1f} % | {crowns[2]} = {100 * crowns[2] / n:.1f} % |")
+    print("\n| the crown network's reading of a cut | cuts | cut (log-ratio > 0) | log-ratio: max | 95th percentile "
+          "| median | 5th percentile |\n|---|---|---|---|---|---|---|")
+    for k, v in ratios.items():
+        r = np.array([x for x in v if np.isfinite(x)])
+        q = np.percentile(r, [95, 50, 5]) if len(r) else [np.nan] * 3
+        print(f"| {k} | {len(v)} | {(r > 0).sum()} | {r.max() if len(r) else np.nan:+.2f} | {q[0]:+.2f} | {q[1]:+.2f} "
+              f"| {q[2]:+.2f} |")
 
 
 if __name__ == "__main__":

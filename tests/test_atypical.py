@@ -15,6 +15,7 @@ from toothseg.orient import canonical_frame
 from toothseg.synth.atypical import close_spaces, harmonic, remove_crown
 
 IDENTITY = Frame(np.eye(4), "intraoral")
+FOLD = 2 * np.pi / 3
 
 
 @pytest.fixture(scope="module")
@@ -24,10 +25,7 @@ def arch():
 
 def _new_folds(before: Mesh, after: Mesh) -> int:
     """Pairs of adjacent faces folded onto each other (normals over 120° apart) that were not before."""
-    fa = after.face_adjacency
-    n0, n1 = before.face_normals, after.face_normals
-    return int(np.sum((np.einsum("ij,ij->i", n1[fa[:, 0]], n1[fa[:, 1]]) < -0.5)
-                      & (np.einsum("ij,ij->i", n0[fa[:, 0]], n0[fa[:, 1]]) >= -0.5)))
+    return int(np.sum((after.face_adjacency_angles > FOLD) & (before.face_adjacency_angles <= FOLD)))
 
 
 def test_harmonic_keeps_the_fixed_and_averages_the_rest() -> None:

@@ -38,7 +38,7 @@ from .teeth import (DEFAULT_BREADTH, MIN_PART, TAU1, arch_order, breadth_axis, c
 
 __all__ = [
     "CROWN_FDI", "CROWN_FILE", "N_CLASSES", "crown_class", "chain_tangents", "local_frames", "crown_cloud",
-    "crown_candidates", "recover_crowns", "split_merged", "CrownPool", "crown_pools", "plain_cloud", "dataset_pools", "CrownAugment", "CrownClassifier", "fit_crown_model", "load_crown_model",
+    "crown_candidates", "recover_crowns", "cut_log_ratio", "split_merged", "CrownPool", "crown_pools", "plain_cloud", "dataset_pools", "CrownAugment", "CrownClassifier", "fit_crown_model", "load_crown_model",
 ]
 
 #: class index → FDI number (index 0: not a crown)
@@ -456,30 +456,35 @@ def recover_crowns(model: CrownClassifier, mesh: Mesh, types: np.ndarray, p_toot
     return out
 
 
+def cut_log_ratio(model: CrownClassifier, mesh: Mesh, inst: np.ndarray, i: int) -> tuple[float, np.ndarray]:
+    """Instance ``i`` of ``inst`` (F,) cut in two (Eq. 13-15, :func:`toothseg.teeth.cut_in_two`): the log of the
+    product of the two parts' best class probabilities over the whole's (> 0: the crown network reads two
+    crowns more likely than one), and the labelling with the cut (the new part numbered after the others);
+    −inf and ``inst`` where the cut's smaller part holds under :data:`toothseg.teeth.MIN_PART` of the area."""
+    faces = np.flatnonzero(inst == i)
+    part, share = cut_in_two(mesh, inst == i)
+    if share < MIN_PART:
+        return -np.inf, inst
+    lab = inst.copy()
+    lab[faces[part == 1]] = new = int(inst.max()) + 1
+    best = []
+    for labels, want in ((inst, (i,)), (lab, (i, new))):
+        ids, cent = arch_order(mesh, labels)
+        at = np.flatnonzero(np.isin(ids, want))
+        p = model.predict_proba(mesh, labels, ids[at], cent[at], chain_tangents(cent[:, :2])[at])
+        best.append(np.log(p[:, 1:].max(1)).sum())
+    return float(best[1] - best[0]), lab
+
+
 def split_merged(model: CrownClassifier, mesh: Mesh, inst: np.ndarray, jaw: Jaw, tau1: float = TAU1) -> np.ndarray:
     """(F,) instance ids with every instance broader than ``tau1`` × the mean breadth of ``jaw``'s first
-    premolar cut in two (Eq. 13-15, :func:`toothseg.teeth.cut_in_two`) where the crown network reads the
-    two parts as two crowns more likely than the whole as one (the product of the parts' best class
-    probabilities over the whole's). Two premolars joined and typed as a molar lie within a molar's
+    premolar cut in two where the crown network reads the two parts as two crowns more likely than the whole
+    as one (:func:`cut_log_ratio` > 0). Two premolars joined and typed as a molar lie within a molar's
     breadth, so :func:`toothseg.teeth.split_sticky`'s test passes them (docs/RESULTS.md, "Merged crowns")."""
     out = np.asarray(inst, dtype=np.int64).copy()
-    ids, cent = arch_order(mesh, out)
-    wide = np.array([breadth_axis(mesh, np.flatnonzero(out == i))[2] > tau1 * DEFAULT_BREADTH[jaw][4] for i in ids],
-                    dtype=bool)
-    if not wide.any():
-        return out
-    tangents = chain_tangents(cent[:, :2])
-    whole = model.predict_proba(mesh, out, ids[wide], cent[wide], tangents[wide])[:, 1:].max(1)
-    for i, p_whole in zip(ids[wide], whole):
-        faces = np.flatnonzero(out == i)
-        part, share = cut_in_two(mesh, out == i)
-        if share < MIN_PART:
-            continue
-        lab = out.copy()
-        lab[faces[part == 1]] = new = int(out.max()) + 1
-        ids2, cent2 = arch_order(mesh, lab)
-        at = np.flatnonzero(np.isin(ids2, (i, new)))
-        p = model.predict_proba(mesh, lab, ids2[at], cent2[at], chain_tangents(cent2[:, :2])[at])[:, 1:].max(1)
-        if np.log(p).sum() > np.log(p_whole):
-            out = lab
+    for i in np.unique(out[out > 0]):
+        if breadth_axis(mesh, np.flatnonzero(out == i))[2] > tau1 * DEFAULT_BREADTH[jaw][4]:
+            ratio, cut = cut_log_ratio(model, mesh, out, int(i))
+            if ratio > 0:
+                out = cut
     return out

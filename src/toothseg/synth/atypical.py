@@ -28,14 +28,12 @@ def harmonic(mesh: Mesh, faces: np.ndarray, fixed: np.ndarray, values: np.ndarra
     """(V, C) ``values`` with every vertex of ``faces`` that is not ``fixed`` replaced by the harmonic
     interpolation (uniform graph Laplacian over the edges of ``faces``) of the ``fixed`` vertices' values:
     smooth, with no extremum inside, so a membrane spanned by a closed margin has no fold."""
-    f = mesh.faces[faces]
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
+    e = mesh.edges_unique[np.unique(mesh.face_edges[faces])]
     n = mesh.n_vertices
     adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     adj = adj + adj.T
     free = np.zeros(n, dtype=bool)
-    free[f.ravel()] = True
+    free[mesh.faces[faces].ravel()] = True
     free &= ~np.asarray(fixed, dtype=bool)
     out = np.array(values, dtype=np.float64)
     if not free.any():
