@@ -9,7 +9,10 @@ identified. :class:`toothseg.doubt.ReviewModel` is cross-fitted over patients (5
 recall and false alarms per held-out source. ``--select`` chooses the signals the model reads by forward
 selection on the folds over sources (each step adds the signal that most raises recall minus false alarms
 there; the figures of the chosen set are therefore optimistic), ``--signals`` names them. ``--save`` writes
-the review model fitted on every case with its threshold from the folds over sources.
+the review model fitted on every case with its threshold from the folds over sources. ``--ceiling`` also prints
+what limits the flag: the recall at the false-alarm share with the threshold set on the held-out source itself
+(its out-of-source probabilities, an oracle: the ranking's limit, not the threshold's), and fitted and read on
+every case alike (in sample).
 
 Run: ``nice .venv/bin/python benchmarks/review.py --whole W.json --atypical A.json --partial P.pkl
 [--select | --signals S ...] [--save src/toothseg/models/default/review.json]``
@@ -92,6 +95,28 @@ def rates(flag: np.ndarray, err: np.ndarray) -> str:
     return f"{share(flag, err)} | {share(flag, ~err)}"
 
 
+def ceiling(x: np.ndarray, y: np.ndarray, sources: np.ndarray, false_alarms: float, **params) -> None:
+    """Recall at ``false_alarms`` with each held-out source's own threshold on the probabilities of the
+    model fitted on the other sources, and with the model fitted and read on every case (:func:`main`)."""
+    def at_share(p: np.ndarray, err: np.ndarray) -> np.ndarray:
+        return p > ReviewModel(false_alarms=false_alarms).choose_threshold(p, err)
+
+    p = np.zeros(len(y))
+    for s in np.unique(sources):
+        held = sources == s
+        model = ReviewModel(false_alarms=false_alarms, **params).fit(x[~held], y[~held], sources[~held])
+        p[held] = model.predict_proba(x[held])
+    own = np.zeros(len(y), dtype=bool)
+    for s in np.unique(sources):
+        held = sources == s
+        own[held] = at_share(p[held], y[held])
+        print(f"ceiling, held-out {s} at its own threshold: {rates(own[held], y[held])}")
+    print(f"ceiling, each source at its own threshold: {rates(own, y)}; one threshold over the pooled out-of-source "
+          f"probabilities: {rates(at_share(p, y), y)}")
+    inside = ReviewModel(false_alarms=false_alarms, **params).fit(x, y, sources).predict_proba(x)
+    print(f"ceiling, fitted and read on every case: {rates(at_share(inside, y), y)}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--whole", type=Path, default=None, help="benchmarks/segment.py --json output")
@@ -101,6 +126,7 @@ def main() -> None:
     ap.add_argument("--signals", nargs="+", default=None, choices=SIGNALS, help="the signals read (default: all)")
     ap.add_argument("--select", action="store_true", help="choose the signals by forward selection (module docstring)")
     ap.add_argument("--save", type=Path, default=None, help="write the review model fitted on every case here")
+    ap.add_argument("--ceiling", action="store_true", help="also print what limits the flag (module docstring)")
     a = ap.parse_args()
     c = load_cases(a.whole, a.atypical, a.partial)
     x, y = c["signals"], c["error"]
@@ -119,6 +145,8 @@ def main() -> None:
     for name, m in masks.items():
         print(f"| {name} | {m.sum()} | {y[m].sum()} | {rates(c['flag'][m], y[m])} | "
               f"{rates(by_patient[m], y[m])} | {rates(by_source[m], y[m])} |")
+    if a.ceiling:
+        ceiling(x, y, c["source"], **params)
     final = ReviewModel(**params).fit(x, y, c["source"])
     print(f"\nfitted on every case, threshold from the folds over sources {final.threshold_:.4f}; coefficients "
           + ", ".join(f"{s} {w:+.2f}" for s, w in zip(final.signals, final.fit_.coef)))
