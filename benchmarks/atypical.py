@@ -30,7 +30,7 @@ from toothseg.metrics import tooth_overlaps
 from toothseg.mesh import Mesh
 from toothseg.orient import canonical_frame
 from toothseg.pipeline import FEATURE_SPACING_MM, Segmenter
-from toothseg.synth.atypical import close_spaces, remove_crown
+from toothseg.synth.atypical import close_spaces, new_folds, remove_crown
 
 KINDS = ("extraction 4s", "extraction 5s", "missing 6", "missing 2", "missing 3")
 
@@ -59,19 +59,17 @@ def molar_as_premolar(mesh: Mesh, pred: np.ndarray, gt: np.ndarray) -> bool:
     return False
 
 
-def new_folds(before: Mesh, after: Mesh) -> int:
-    """Pairs of adjacent faces of ``after`` over 120° apart that were not in ``before`` (the same faces)."""
-    return int(np.sum((after.face_adjacency_angles > 2 * np.pi / 3) & (before.face_adjacency_angles <= 2 * np.pi / 3)))
-
-
 def fold_table(items: list, kinds: list[str]) -> None:
-    """``--folds``: new folds per kind, summed over the scans' variants."""
+    """``--folds``: new folds (:func:`toothseg.synth.atypical.new_folds`) per kind, summed over the scans' variants."""
+    canon = [canonical_frame(item.mesh).apply(item.mesh) for item in items]
     print("| variant | cases | new folds (pairs of faces) |\n|---|---|---|")
     for kind in kinds:
-        made = [(canon, variant(kind, canon, item.labels, item.jaw, i % 2))
-                for i, item in enumerate(items) for canon in [canonical_frame(item.mesh).apply(item.mesh)]]
-        made = [(c, m) for c, m in made if m is not None]
-        print(f"| {kind} | {len(made)} | {sum(new_folds(c, m[0]) for c, m in made)} |")
+        cases = folds = 0
+        for i, (mesh, item) in enumerate(zip(canon, items)):
+            made = variant(kind, mesh, item.labels, item.jaw, i % 2)
+            if made is not None:
+                cases, folds = cases + 1, folds + new_folds(mesh, made[0])
+        print(f"| {kind} | {cases} | {folds} |")
 
 
 def main() -> None:

@@ -23,6 +23,7 @@ import numpy as np
 from rich.progress import track
 
 from toothseg.data import SharedDataset, find_shared_data
+from toothseg.fdi import mirror
 from toothseg.measure import measure
 
 
@@ -50,7 +51,7 @@ def main() -> None:
         widths = {f: t.mesiodistal_mm for f, t in measure(it.mesh, it.labels, jaw=it.jaw).teeth.items()}
         for q in (1, 2) if it.jaw == "upper" else (3, 4):
             w = side_widths(widths, q)
-            other[it.name, q ^ 3 if it.jaw == "upper" else 7 - q] = w
+            other[it.name, int(mirror(np.array([10 * q + 1]))[0]) // 10] = w  # the other side's entry
             if w[1] is not None and w[2] is not None:
                 sides.append((it.name, it.split, q, w))
     r = np.array([w[1] / w[2] for *_, w in sides])

@@ -6,26 +6,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from toothseg.measure import measure
-from toothseg.orient import Frame
-from toothseg.synth import make_arch
 from toothseg.io import read_scan
+from toothseg.measure import measure
 from toothseg.mesh import Mesh
-from toothseg.orient import canonical_frame
-from toothseg.synth.atypical import close_spaces, harmonic, remove_crown
+from toothseg.orient import Frame, canonical_frame
+from toothseg.synth import make_arch
+from toothseg.synth.atypical import close_spaces, harmonic, new_folds, remove_crown
 
 IDENTITY = Frame(np.eye(4), "intraoral")
-FOLD = 2 * np.pi / 3
 
 
 @pytest.fixture(scope="module")
 def arch():
     return make_arch("upper", n_faces=12000, seed=2)
-
-
-def _new_folds(before: Mesh, after: Mesh) -> int:
-    """Pairs of adjacent faces folded onto each other (normals over 120° apart) that were not before."""
-    return int(np.sum((after.face_adjacency_angles > FOLD) & (before.face_adjacency_angles <= FOLD)))
 
 
 def test_harmonic_keeps_the_fixed_and_averages_the_rest() -> None:
@@ -46,7 +39,7 @@ def test_a_missing_tooth_is_gingiva_at_its_margin_height(arch) -> None:
     assert mesh.vertices[gone, 2].max() < arch.mesh.vertices[gone, 2].max() - 3.0  # the crown is down
     kept = np.setdiff1d(np.arange(mesh.n_vertices), gone)
     np.testing.assert_array_equal(mesh.vertices[kept], arch.mesh.vertices[kept])
-    assert _new_folds(arch.mesh, mesh) == 0 and (mesh.face_areas > 0).all()
+    assert new_folds(arch.mesh, mesh) == 0 and (mesh.face_areas > 0).all()
 
 
 def test_an_extraction_case_closes_its_spaces(arch) -> None:
@@ -77,10 +70,9 @@ def test_closing_needs_a_posterior_tooth_on_each_side(arch) -> None:
 
 def test_real_scans_keep_their_surface_unfolded(shared_data) -> None:
     """On a real scan a missing tooth's membrane has no fold, and closing two spaces folds under
-    1 % of the faces (the squeezed seams; the lowering to margin height of before folded 29 faces
-    at the 16 and 316 closing the 4s)."""
+    1 % of the faces (the squeezed seams)."""
     scan = read_scan(shared_data / "ios3d/001_upper.ply")
     mesh = canonical_frame(scan.mesh).apply(scan.mesh)
     for t in (16, 12, 13):
-        assert _new_folds(mesh, remove_crown(mesh, scan.face_labels, t)[0]) == 0, t
-    assert _new_folds(mesh, close_spaces(mesh, scan.face_labels, (14, 24))[0]) < 0.01 * mesh.n_faces
+        assert new_folds(mesh, remove_crown(mesh, scan.face_labels, t)[0]) == 0, t
+    assert new_folds(mesh, close_spaces(mesh, scan.face_labels, (14, 24))[0]) < 0.01 * mesh.n_faces

@@ -17,9 +17,11 @@ from scipy.sparse.linalg import spsolve
 
 from ..mesh import Mesh
 
-__all__ = ["remove_crown", "close_spaces", "harmonic"]
+__all__ = ["remove_crown", "close_spaces", "harmonic", "new_folds", "FOLD_RAD"]
 
 _BLEND_MM = 5.0  # the two sides' retractions are blended over this half-width about the midline (x = 0)
+#: adjacent faces whose normals lie more than this apart (radians) are folded onto each other
+FOLD_RAD = 2 * np.pi / 3
 #: weight of the pull toward the given values of vertices that no fixed vertex reaches (keeps the solve regular)
 _EPS = 1e-8
 
@@ -44,6 +46,13 @@ def harmonic(mesh: Mesh, faces: np.ndarray, fixed: np.ndarray, values: np.ndarra
     rhs = adj[i][:, b] @ out[b] + _EPS * out[i]
     out[i] = spsolve(lap.tocsc(), rhs).reshape(len(i), -1)
     return out
+
+
+def new_folds(before: Mesh, after: Mesh) -> int:
+    """Pairs of adjacent faces of ``after`` folded onto each other (normals over :data:`FOLD_RAD` apart) that
+    were not in ``before`` (the same faces, other vertex positions): the realism of a variant (a real scan
+    has next to none)."""
+    return int(np.sum((after.face_adjacency_angles > FOLD_RAD) & (before.face_adjacency_angles <= FOLD_RAD)))
 
 
 def _crown(mesh: Mesh, labels: np.ndarray, fdi: int) -> tuple[np.ndarray, np.ndarray]:
